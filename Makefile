@@ -1,0 +1,40 @@
+# roca-jax. Every target creates .venv (and reinstalls the project into it) when it is missing
+# or older than pyproject.toml / constraints.txt.
+PYTHON ?= python3
+VENV := .venv
+STAMP := $(VENV)/.installed
+PY := $(VENV)/bin/python
+
+TASK ?= navigation5x5
+ARGS ?=
+
+.PHONY: venv train test test-learning bench lint montage clean
+
+$(STAMP): pyproject.toml constraints.txt
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -c constraints.txt -e ".[dev]"
+	touch $(STAMP)
+
+venv: $(STAMP)
+
+train: $(STAMP)
+	$(PY) -m roca_jax.train --task $(TASK) $(ARGS)
+
+test: $(STAMP)
+	$(PY) -m pytest -q
+
+test-learning: $(STAMP)
+	$(PY) -m pytest -q -m slow -o addopts=""
+
+bench: $(STAMP)
+	$(PY) -m experiments.bench_envs --out experiments/results/bench_envs_$$($(PY) -c "import jax; print(jax.devices()[0].platform)").json $(ARGS)
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+
+montage: $(STAMP)
+	$(PY) -m experiments.shapes2d_montage
+
+clean:
+	rm -rf $(VENV) .pytest_cache
