@@ -389,6 +389,9 @@ class Shapes2D(Environment):
         shift = jnp.array([0, 8, 16], jnp.uint32)
         packed = jnp.sum(state.colors.astype(jnp.uint32) << shift, axis=-1, dtype=jnp.uint32)
         image = self._paint(state, packed)
+        # A bitcast plus a 4->3 byte copy. Measured against shifting each channel out of the
+        # word and against assembling 4 output bytes per 32-bit store, it was the fastest on
+        # the CPU and on an H100 (experiments/results/NOTES.md).
         return jax.lax.bitcast_convert_type(image, jnp.uint8)[..., :3]
 
     def _paint(self, state: Shapes2DState, values: jax.Array) -> jax.Array:

@@ -1,0 +1,105 @@
+"""Where a Shapes2D step spends its time: each part alone inside a jitted ``lax.scan``.
+
+    python -m experiments.profile_envs [--sizes 16384 262144] [--steps 50]
+
+Parts: random keys and actions, ``step_state``, ``reset_state``, ``render``, and the whole
+auto-reset ``step``. Each scan carries its outputs, so XLA
+cannot drop the work. Prints environments per second for each part.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+
+import jax
+import jax.numpy as jnp
+
+import envs
+
+
+def timed(fn, *args, repeats=3):
+    jax.block_until_ready(fn(*args))
+    out = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        out.append(time.perf_counter() - t0)
+    return statistics.median(out)
+
+
+def profile_size(env, params, n: int, T: int) -> list[dict]:
+    results = []
+    keys = jax.random.split(jax.random.key(0), n)
+    _, st0 = jax.vmap(env.reset_env, in_axes=(0, None))(keys, params)
+    nact = env.num_actions
+
+    def scan(body, init):
+        return jax.jit(lambda c: jax.lax.scan(lambda c, _: (body(c), None), c, None, T)[0])
+
+    def rng(c):
+        key, acc = c
+        key, ka, ks = jax.random.split(key, 3)
+        a = jax.random.randint(ka, (n,), 0, nact)
+        k = jax.random.split(ks, n)
+        return key, acc + a + jax.random.key_data(k)[:, 0].astype(jnp.int32)
+
+    def step_state(st):
+        a = (jnp.arange(n) + st.step) % nact
+        return jax.vmap(lambda s, a: env.step_state(keys[0], s, a, params)[0])(st, a)
+
+    def reset_state(c):
+        st, k = c
+        k, sub = jax.random.split(k)
+        return jax.vmap(lambda k: env.reset_state(k, params))(jax.random.split(sub, n)), k
+
+    def render(c):
+        st, _ = c
+        st = st.replace(positions=(st.positions + 1) % env.width)
+        return st, jax.vmap(lambda s: env.render(s, params))(st)
+
+    def full_step(c):
+        st, obs, k = c
+        k, ka, ks = jax.random.split(k, 3)
+        a = jax.random.randint(ka, (n,), 0, nact)
+        obs, st, *_ = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
+            jax.random.split(ks, n), st, a, params)
+        return st, obs, k
+
+    img0 = jnp.zeros((n, env.image_size, env.image_size, 3), jnp.uint8)
+    parts = {
+        "rng (keys+actions)": (rng, (jax.random.key(1), jnp.zeros((n,), jnp.int32))),
+        "step_state": (step_state, st0),
+        "reset_state": (reset_state, (st0, jax.random.key(2))),
+        "render": (render, (st0, img0)),
+        "step (auto-reset, render)": (full_step, (st0, img0, jax.random.key(3))),
+    }
+    for name, (body, init) in parts.items():
+        seconds = timed(scan(body, init), init)
+        rate = n * T / seconds
+        results.append({"num_envs": n, "part": name, "envs_per_s": rate})
+        print(f"{n:>8} {name:28s} {rate:>16,.0f} env-steps/s", flush=True)
+    return results
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--task", default="Navigation5x5")
+    parser.add_argument("--sizes", type=int, nargs="+", default=[16384, 262144])
+    parser.add_argument("--steps", type=int, default=50)
+    parser.add_argument("--out", default=None)
+    args = parser.parse_args(argv)
+    env, params = envs.make(args.task)
+    T = args.steps
+    results = []
+    for n in args.sizes:
+        results += profile_size(env, params, n, T)
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump({"device": jax.devices()[0].device_kind, "results": results}, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()
