@@ -1,0 +1,387 @@
+"""Graph networks of ROCA: transition, reward, value and actor models (paper eqs. 5-8).
+
+Every model reads a set of K slots ``z: [batch..., K, D]`` as a complete graph without
+self-edges, C-SWM style: an edge MLP ``edge(z_i, z_j, a)`` on every ordered pair i != j, the
+messages summed per receiving node i, and a node MLP ``node(z_i, a, sum_j edge)``. The action
+is a flat vector (one-hot for discrete actions) copied to every node and edge.
+
+The batch dims of ``z`` and ``action`` broadcast against each other, so the critic can score
+every action at once without copying the slots: ``z: [B, K, D]`` with
+``action: [A, 1, A]`` (the identity, one row per action) gives outputs ``[A, B, ...]``, and the
+action-independent part of the edge computation runs only once per state.
+
+``dtype`` is the computation dtype of every matmul (``None`` keeps float32; ``jnp.bfloat16``
+for fast matmuls on accelerators); parameters stay in ``param_dtype``, LayerNorm computes in
+float32 and every model returns float32.
+"""
+
+from collections.abc import Sequence
+from typing import Any
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+Dtype = Any
+
+LOG_STD_MIN = -20.0
+LOG_STD_MAX = 2.0
+
+
+class MLP(nn.Module):
+    """Hidden layers Dense -> LayerNorm -> ReLU, then a linear Dense to ``out_dim``.
+
+    ``[..., F] -> [..., out_dim]`` (float32).
+    """
+
+    hidden: Sequence[int]
+    out_dim: int
+    layer_norm: bool = True
+    dtype: Dtype | None = None
+    param_dtype: Dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        for i, width in enumerate(self.hidden):
+            x = nn.Dense(width, dtype=self.dtype, param_dtype=self.param_dtype, name=f"hidden_{i}")(
+                x
+            )
+            if self.layer_norm:
+                x = nn.LayerNorm(dtype=jnp.float32, param_dtype=self.param_dtype, name=f"norm_{i}")(
+                    x
+                )
+            x = nn.relu(x)
+        x = nn.Dense(self.out_dim, dtype=self.dtype, param_dtype=self.param_dtype, name="out")(x)
+        return x.astype(jnp.float32)
+
+
+def offdiagonal_pairs(num_slots: int) -> tuple[np.ndarray, np.ndarray]:
+    """Receiver and sender indices ``(i, j)`` of all ordered pairs i != j, receiver-major.
+
+    Pair ``p = i * (K - 1) + m`` holds receiver i and its m-th sender, so reshaping a
+    ``[..., K * (K - 1), H]`` edge array to ``[..., K, K - 1, H]`` groups each node's incoming
+    edges. Self-pairs are never built, so no self-message can leak into the sum.
+    """
+    receivers, senders = np.nonzero(~np.eye(num_slots, dtype=bool))
+    return receivers, senders
+
+
+class PairwiseDense(nn.Module):
+    """First edge layer: a Dense on ``concat(z_i, z_j, a)`` for every ordered pair i != j.
+
+    The kernel is the one a Dense on the concatenation would hold, ``[2D (+A), features]``
+    (rows: receiver, sender, action), but the product is factored as
+    ``W_i z_i + W_j z_j + W_a a + b``: the per-slot projections cost ``O(K)`` matmuls instead of
+    ``O(K^2)``, and the action term is computed once per action rather than once per edge.
+
+    ``z: [batch..., K, D]``, ``action: [batch..., A]`` or None
+    -> ``[batch..., K * (K - 1), features]`` (pairs ordered as in :func:`offdiagonal_pairs`).
+    """
+
+    features: int
+    dtype: Dtype | None = None
+    param_dtype: Dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, z: jax.Array, action: jax.Array | None) -> jax.Array:
+        slot_dim = z.shape[-1]
+        in_dim = 2 * slot_dim + (0 if action is None else action.shape[-1])
+        kernel = self.param(
+            "kernel", nn.initializers.lecun_normal(), (in_dim, self.features), self.param_dtype
+        )
+        bias = self.param("bias", nn.initializers.zeros_init(), (self.features,), self.param_dtype)
+        z, kernel, bias = nn.dtypes.promote_dtype(z, kernel, bias, dtype=self.dtype)
+        receivers, senders = offdiagonal_pairs(z.shape[-2])
+        receiver_proj = z @ kernel[:slot_dim] + bias
+        sender_proj = z @ kernel[slot_dim : 2 * slot_dim]
+        pre = receiver_proj[..., receivers, :] + sender_proj[..., senders, :]
+        if action is not None:
+            (action,) = nn.dtypes.promote_dtype(action, dtype=kernel.dtype)
+            pre = pre + (action @ kernel[2 * slot_dim :])[..., None, :]
+        return pre
+
+
+class GNN(nn.Module):
+    """Message passing on the complete graph of K slots without self-edges (paper eq. 5).
+
+    ``z: [batch..., K, D]``, ``action: [batch..., A]`` or None -> ``[batch..., K, out_dim]``.
+
+    Edge and node models are MLPs of ``num_layers`` hidden layers of width ``hidden``; the edge
+    output (the message) has width ``hidden``. With ``action_in_edges`` (``action_in_nodes``)
+    False, or ``action=None``, the action is not an input of the edge (node) model at all.
+    """
+
+    out_dim: int
+    hidden: int = 512
+    num_layers: int = 3
+    action_in_edges: bool = True
+    action_in_nodes: bool = True
+    dtype: Dtype | None = None
+    param_dtype: Dtype = jnp.float32
+
+    def setup(self):
+        if self.num_layers < 1:
+            raise ValueError(f"num_layers must be >= 1, got {self.num_layers}")
+        self.edge_in = PairwiseDense(self.hidden, dtype=self.dtype, param_dtype=self.param_dtype)
+        self.edge_in_norm = nn.LayerNorm(dtype=jnp.float32, param_dtype=self.param_dtype)
+        # The pairwise layer is the edge MLP's first hidden layer; this MLP holds the rest.
+        self.edge_mlp = MLP(
+            [self.hidden] * (self.num_layers - 1),
+            self.hidden,
+            dtype=self.dtype,
+            param_dtype=self.param_dtype,
+        )
+        self.node_mlp = MLP(
+            [self.hidden] * self.num_layers,
+            self.out_dim,
+            dtype=self.dtype,
+            param_dtype=self.param_dtype,
+        )
+
+    def edge_preactivations(self, z: jax.Array, action: jax.Array | None) -> jax.Array:
+        """First edge-layer pre-activations ``[batch..., K * (K - 1), hidden]``."""
+        return self.edge_in(z, action if self.action_in_edges else None)
+
+    def messages(self, z: jax.Array, action: jax.Array | None) -> jax.Array:
+        """Aggregated messages ``sum_{j != i} edge(z_i, z_j, a)``: ``[batch..., K, hidden]``."""
+        h = nn.relu(self.edge_in_norm(self.edge_preactivations(z, action)))
+        edges = self.edge_mlp(h)
+        num_slots = z.shape[-2]
+        edges = edges.reshape(*edges.shape[:-2], num_slots, num_slots - 1, edges.shape[-1])
+        return edges.sum(axis=-2)
+
+    def __call__(self, z: jax.Array, action: jax.Array | None = None) -> jax.Array:
+        msg = self.messages(z, action)
+        use_action = action is not None and self.action_in_nodes
+        batch = jnp.broadcast_shapes(
+            z.shape[:-2], msg.shape[:-2], action.shape[:-1] if use_action else ()
+        )
+        num_slots = z.shape[-2]
+        parts = [jnp.broadcast_to(z, (*batch, *z.shape[-2:]))]
+        if use_action:
+            parts.append(
+                jnp.broadcast_to(action[..., None, :], (*batch, num_slots, action.shape[-1]))
+            )
+        parts.append(jnp.broadcast_to(msg, (*batch, *msg.shape[-2:])))
+        return self.node_mlp(jnp.concatenate(parts, axis=-1))
+
+
+class TransitionModel(nn.Module):
+    """Residual next-slot prediction ``z + delta`` with ``delta = GNN(z, a)`` (paper eq. 5).
+
+    ``z: [batch..., K, D]``, ``action: [batch..., A]`` -> ``[batch..., K, D]`` (the predicted
+    next slots; ``delta`` is their difference from ``z``).
+    """
+
+    hidden: int = 512
+    num_layers: int = 3
+    action_in_edges: bool = True
+    action_in_nodes: bool = True
+    dtype: Dtype | None = None
+    param_dtype: Dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, z: jax.Array, action: jax.Array) -> jax.Array:
+        delta = GNN(
+            z.shape[-1],
+            self.hidden,
+            self.num_layers,
+            self.action_in_edges,
+            self.action_in_nodes,
+            self.dtype,
+            self.param_dtype,
+            name="gnn",
+        )(z, action)
+        return z.astype(jnp.float32) + delta
+
+
+class _PooledGNN(nn.Module):
+    """GNN node embeddings ``[batch..., K, embed_dim]`` averaged over the K slots."""
+
+    embed_dim: int
+    hidden: int
+    num_layers: int
+    action_in_edges: bool
+    action_in_nodes: bool
+    dtype: Dtype | None
+    param_dtype: Dtype
+
+    @nn.compact
+    def __call__(self, z: jax.Array, action: jax.Array | None) -> jax.Array:
+        embed = GNN(
+            self.embed_dim,
+            self.hidden,
+            self.num_layers,
+            self.action_in_edges,
+            self.action_in_nodes,
+            self.dtype,
+            self.param_dtype,
+            name="gnn",
+        )(z, action)
+        return embed.mean(axis=-2)
+
+
+class RewardModel(nn.Module):
+    """``R(z, a) = MLP(mean_i embed_i)`` with action-conditioned GNN embeddings (paper eq. 6).
+
+    ``z: [batch..., K, D]``, ``action: [batch..., A]`` -> ``[batch...]``.
+    """
+
+    embed_dim: int = 512
+    hidden: int = 512
+    num_layers: int = 3
+    head_hidden: int = 512
+    action_in_edges: bool = True
+    action_in_nodes: bool = True
+    dtype: Dtype | None = None
+    param_dtype: Dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, z: jax.Array, action: jax.Array) -> jax.Array:
+        pooled = _PooledGNN(
+            self.embed_dim,
+            self.hidden,
+            self.num_layers,
+            self.action_in_edges,
+            self.action_in_nodes,
+            self.dtype,
+            self.param_dtype,
+            name="trunk",
+        )(z, action)
+        out = MLP(
+            [self.head_hidden], 1, dtype=self.dtype, param_dtype=self.param_dtype, name="head"
+        )(pooled)
+        return out[..., 0]
+
+
+class ValueModel(nn.Module):
+    """``V(z) = MLP(mean_i embed_i)`` with action-free GNN embeddings (paper eq. 7).
+
+    ``z: [batch..., K, D]`` -> ``[batch...]``.
+    """
+
+    embed_dim: int = 512
+    hidden: int = 512
+    num_layers: int = 3
+    head_hidden: int = 512
+    dtype: Dtype | None = None
+    param_dtype: Dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, z: jax.Array) -> jax.Array:
+        pooled = _PooledGNN(
+            self.embed_dim,
+            self.hidden,
+            self.num_layers,
+            False,
+            False,
+            self.dtype,
+            self.param_dtype,
+            name="trunk",
+        )(z, None)
+        out = MLP(
+            [self.head_hidden], 1, dtype=self.dtype, param_dtype=self.param_dtype, name="head"
+        )(pooled)
+        return out[..., 0]
+
+
+class DiscreteActor(nn.Module):
+    """Categorical policy logits from action-free GNN embeddings (paper eq. 8).
+
+    ``z: [batch..., K, D]`` -> logits ``[batch..., num_actions]``.
+    """
+
+    num_actions: int
+    embed_dim: int = 512
+    hidden: int = 512
+    num_layers: int = 3
+    head_hidden: int = 512
+    dtype: Dtype | None = None
+    param_dtype: Dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, z: jax.Array) -> jax.Array:
+        pooled = _PooledGNN(
+            self.embed_dim,
+            self.hidden,
+            self.num_layers,
+            False,
+            False,
+            self.dtype,
+            self.param_dtype,
+            name="trunk",
+        )(z, None)
+        return MLP(
+            [self.head_hidden],
+            self.num_actions,
+            dtype=self.dtype,
+            param_dtype=self.param_dtype,
+            name="head",
+        )(pooled)
+
+
+class ContinuousActor(nn.Module):
+    """Tanh-Gaussian policy parameters from action-free GNN embeddings (paper eq. 8).
+
+    ``z: [batch..., K, D]`` -> ``(mean, log_std)``, each ``[batch..., action_dim]``, with
+    ``log_std`` clipped to ``[LOG_STD_MIN, LOG_STD_MAX]`` = [-20, 2]. Mean and log-std have
+    separate heads, as ``MLP_mu`` and ``MLP_sigma`` in the paper.
+    """
+
+    action_dim: int
+    embed_dim: int = 512
+    hidden: int = 512
+    num_layers: int = 3
+    head_hidden: int = 512
+    dtype: Dtype | None = None
+    param_dtype: Dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, z: jax.Array) -> tuple[jax.Array, jax.Array]:
+        pooled = _PooledGNN(
+            self.embed_dim,
+            self.hidden,
+            self.num_layers,
+            False,
+            False,
+            self.dtype,
+            self.param_dtype,
+            name="trunk",
+        )(z, None)
+        mean = MLP(
+            [self.head_hidden],
+            self.action_dim,
+            dtype=self.dtype,
+            param_dtype=self.param_dtype,
+            name="mean_head",
+        )(pooled)
+        log_std = MLP(
+            [self.head_hidden],
+            self.action_dim,
+            dtype=self.dtype,
+            param_dtype=self.param_dtype,
+            name="log_std_head",
+        )(pooled)
+        return mean, jnp.clip(log_std, LOG_STD_MIN, LOG_STD_MAX)
+
+
+def sample_tanh_gaussian(
+    mean: jax.Array, log_std: jax.Array, key: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """Reparameterised sample ``a = tanh(mean + std * eps)`` and its log-density.
+
+    ``mean, log_std: [batch..., A]`` -> ``(action [batch..., A], log_prob [batch...])``.
+    The change of variables subtracts ``log(1 - tanh(u)^2)``, written as
+    ``2 * (log 2 - u - softplus(-2u))``, which stays finite where ``tanh(u)`` rounds to +-1.
+    """
+    eps = jax.random.normal(key, mean.shape, mean.dtype)
+    u = mean + jnp.exp(log_std) * eps
+    gaussian = -0.5 * jnp.square(eps) - log_std - 0.5 * jnp.log(2.0 * jnp.pi)
+    log_det = 2.0 * (jnp.log(2.0) - u - jax.nn.softplus(-2.0 * u))
+    return jnp.tanh(u), jnp.sum(gaussian - log_det, axis=-1)
+
+
+def deterministic_action(mean: jax.Array) -> jax.Array:
+    """Evaluation action of the tanh-Gaussian policy, ``tanh(mean)``: ``[batch..., A]``."""
+    return jnp.tanh(mean)
