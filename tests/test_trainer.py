@@ -1,0 +1,127 @@
+"""The compiled ROCA:state trainer at tiny sizes: it runs, seeds vmap, configs are checked."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from roca_jax.config import TrainConfig, make_config, stack_configs
+from roca_jax.trainer import make_train, polyak
+
+TINY = dict(num_envs=4, total_steps=48, prefill_steps=16, buffer_size=64, batch_size=8,
+            eval_every=16, eval_episodes=3, hidden=8, num_layers=1, embed_dim=8,
+            head_hidden=8)
+
+
+@pytest.fixture(scope="module")
+def trainer():
+    return make_train(make_config("navigation3x3", "quick", **TINY))
+
+
+@pytest.fixture(scope="module")
+def two_seeds(trainer):
+    keys = jax.random.split(jax.random.key(0), 2)
+    configs = stack_configs([trainer.config, trainer.config])
+    return jax.jit(jax.vmap(trainer.train))(keys, configs), keys
+
+
+def test_trainer_resolves_the_task_and_derives_shapes(trainer):
+    assert trainer.config.task == "Navigation3x3"
+    assert (trainer.num_slots, trainer.slot_dim) == (2, 5)
+    assert trainer.models.action_size == 4
+    assert trainer.config.prefill_iters == 4 and trainer.config.num_evals == 2
+
+
+def test_a_compiled_training_run_gives_finite_metrics(two_seeds, trainer):
+    (runner, metrics), _ = two_seeds
+    assert metrics["critic_loss"].shape == (2, trainer.config.num_evals)
+    for name in ("critic_loss", "actor_loss", "transition_loss", "reward_loss", "alpha",
+                 "eval_return"):
+        assert np.isfinite(np.asarray(metrics[name])).all(), name
+    # 4 prefill iterations then 2 chunks of 4 iterations, 4 environments each.
+    assert np.asarray(metrics["env_steps"])[:, -1].tolist() == [48, 48]
+    assert np.asarray(metrics["updates"])[:, -1].tolist() == [8, 8]
+    assert np.asarray(runner.buffer.size).tolist() == [48, 48]
+
+
+def test_vmapped_seeds_differ_and_equal_the_same_seed_run_alone(two_seeds, trainer):
+    (_, metrics), keys = two_seeds
+    assert not np.allclose(metrics["critic_loss"][0], metrics["critic_loss"][1])
+    _, alone = jax.jit(trainer.train)(keys[1], trainer.config)
+    np.testing.assert_allclose(metrics["critic_loss"][1], alone["critic_loss"], rtol=2e-5,
+                               atol=1e-6)
+    np.testing.assert_allclose(metrics["eval_return"][1], alone["eval_return"], atol=1e-6)
+
+
+def test_per_seed_hyperparameters_enter_the_optimizers(trainer):
+    cfgs = [trainer.config.replace(lr_value=1e-3), trainer.config.replace(lr_value=0.0)]
+    keys = jnp.stack([jax.random.key(3), jax.random.key(3)])
+    runner = jax.vmap(trainer.init)(keys, stack_configs(cfgs))
+    lr = runner.train.opt_values.hyperparams["learning_rate"]
+    np.testing.assert_allclose(np.asarray(lr), [1e-3, 0.0])
+    runner, _ = jax.jit(jax.vmap(trainer.run_chunk))(runner, stack_configs(cfgs))
+    v0 = jax.tree.leaves(runner.train.values)[0]
+    start = jax.tree.leaves(jax.vmap(trainer.init)(keys, stack_configs(cfgs)).train.values)[0]
+    assert not np.allclose(v0[0], start[0])  # lr 1e-3 moved the value models
+    np.testing.assert_array_equal(v0[1], start[1])  # lr 0 left them where they started
+
+
+def test_replay_holds_final_slots_of_finished_episodes(trainer):
+    runner = jax.jit(trainer.init)(jax.random.key(1), trainer.config)
+    data = runner.buffer.data
+    size = int(runner.buffer.size)
+    obs, nxt = np.asarray(data.obs[:size]), np.asarray(data.next_obs[:size])
+    term = np.asarray(data.terminated[:size])
+    # A terminal transition's next slots show the moved object out of play (flag 0), never
+    # the first state of the next episode (where every object is in play).
+    if term.any():
+        assert (nxt[term == 1][:, 0, 2] == 0).all()
+    live = term == 0
+    assert (nxt[live][:, :, 2] == 1).all()
+    # Within an episode, next slots differ from current ones by at most one cell of one object.
+    moved = np.abs(nxt[live][:, :, :2] - obs[live][:, :, :2]).sum(axis=(1, 2))
+    assert (moved <= 0.5 + 1e-6).all()
+
+
+def test_polyak_moves_the_target_by_tau():
+    target = {"w": jnp.array([0.0, 1.0])}
+    online = {"w": jnp.array([1.0, 3.0])}
+    np.testing.assert_allclose(polyak(target, online, 0.25)["w"], [0.25, 1.5])
+
+
+@pytest.mark.parametrize(
+    "overrides,message",
+    [({"batch_size": 32, "prefill_steps": 16}, "batch_size=32 is larger than prefill_steps=16"),
+     ({"buffer_size": 8}, "buffer_size=8 cannot hold prefill_steps=16"),
+     ({"total_steps": 16}, "total_steps=16 leaves no learning"),
+     ({"compute_dtype": "float16"}, "compute_dtype='float16' is not one of"),
+     ({"tau": 1.5}, r"tau=1.5 must lie in \(0, 1\]"),
+     ({"num_envs": 0}, "num_envs=0 must be a positive integer")],
+)
+def test_contradictory_configs_are_rejected_before_compiling(overrides, message):
+    with pytest.raises(ValueError, match=message):
+        make_train(make_config("navigation3x3", "quick", **{**TINY, **overrides}))
+
+
+def test_unknown_task_preset_and_field_are_named():
+    with pytest.raises(ValueError, match="unknown task 'navigation4x4'"):
+        make_train(make_config("navigation4x4", "quick", **TINY))
+    with pytest.raises(ValueError, match="unknown preset 'fast'; known presets: paper, quick"):
+        make_config("navigation3x3", "fast")
+    with pytest.raises(ValueError, match=r"unknown config fields \['lr'\]"):
+        make_config("navigation3x3", "quick", lr=1e-3)
+
+
+def test_static_fields_must_agree_when_stacking():
+    a = TrainConfig(hidden=8)
+    with pytest.raises(ValueError, match="static field hidden differs"):
+        stack_configs([a, dataclasses.replace(a, hidden=16)])
+
+
+def test_config_json_round_trip():
+    cfg = make_config("Navigation5x5", "quick", gamma=0.95)
+    assert TrainConfig.from_json(cfg.to_json()) == cfg
+    with pytest.raises(ValueError, match=r"unknown config fields \['bogus'\]"):
+        TrainConfig.from_json('{"bogus": 1}')
