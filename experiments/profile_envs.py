@@ -11,23 +11,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
-import time
 
 import jax
 import jax.numpy as jnp
 
 import envs
-
-
-def timed(fn, *args, repeats=3):
-    jax.block_until_ready(fn(*args))
-    out = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        out.append(time.perf_counter() - t0)
-    return statistics.median(out)
+from experiments.bench_envs import time_call
 
 
 def profile_size(env, params, n: int, T: int) -> list[dict]:
@@ -77,7 +66,7 @@ def profile_size(env, params, n: int, T: int) -> list[dict]:
         "step (auto-reset, render)": (full_step, (st0, img0, jax.random.key(3))),
     }
     for name, (body, init) in parts.items():
-        seconds = timed(scan(body, init), init)
+        seconds = time_call(scan(body, init), init, repeats=3)
         rate = n * T / seconds
         results.append({"num_envs": n, "part": name, "envs_per_s": rate})
         print(f"{n:>8} {name:28s} {rate:>16,.0f} env-steps/s", flush=True)

@@ -125,6 +125,15 @@ def init_params(
     return wm_params, value_params, models.actor.init(k_actor, obs)
 
 
+def predict(
+    models: Models, wm_params: Params, z: jax.Array, action_vec: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """One world model's ``(R(z, a) [..], z + dz(z, a) [.., K, D])`` (eqs. 5-6), unstacked."""
+    reward = models.reward.apply(wm_params["reward"], z, action_vec)
+    next_z = models.transition.apply(wm_params["transition"], z, action_vec)
+    return reward, next_z
+
+
 def q_values(
     models: Models,
     wm_params: Params,
@@ -137,8 +146,7 @@ def q_values(
 
     Unstacked params; batch dims of ``z: [.., K, D]`` and ``action_vec: [.., A]`` broadcast.
     """
-    reward = models.reward.apply(wm_params["reward"], z, action_vec)
-    next_z = models.transition.apply(wm_params["transition"], z, action_vec)
+    reward, next_z = predict(models, wm_params, z, action_vec)
     return reward + gamma * models.value.apply(value_params, next_z)
 
 
@@ -159,8 +167,7 @@ def double_q_values(
         return jax.vmap(q_values, in_axes=(None, 0, 0, None, None, None))(
             models, wm_params, value_params, z, action_vec, gamma
         )
-    reward = models.reward.apply(wm_params["reward"], z, action_vec)
-    next_z = models.transition.apply(wm_params["transition"], z, action_vec)
+    reward, next_z = predict(models, wm_params, z, action_vec)
     values = jax.vmap(models.value.apply, in_axes=(0, None))(value_params, next_z)
     return reward + gamma * values
 
@@ -214,9 +221,7 @@ def world_model_loss(
     """
 
     def single(params):
-        action_vec = action_vector(models, batch.action)
-        next_z = models.transition.apply(params["transition"], batch.obs, action_vec)
-        predicted = models.reward.apply(params["reward"], batch.obs, action_vec)
+        predicted, next_z = predict(models, params, batch.obs, action_vector(models, batch.action))
         transition = jnp.mean(jnp.sum(jnp.square(next_z - batch.next_obs), axis=(-2, -1)))
         return transition, jnp.mean(jnp.square(predicted - batch.reward))
 

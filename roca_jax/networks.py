@@ -222,6 +222,28 @@ class _PooledGNN(nn.Module):
         return embed.mean(axis=-2)
 
 
+def _trunk(model, z, action=None, action_in_edges=False, action_in_nodes=False):
+    """The pooled GNN trunk ``[batch..., embed_dim]`` of a reward/value/actor ``model``, built
+    inside its compact ``__call__`` (so it is the submodule "trunk" of that model)."""
+    return _PooledGNN(
+        model.embed_dim,
+        model.hidden,
+        model.num_layers,
+        action_in_edges,
+        action_in_nodes,
+        model.dtype,
+        model.param_dtype,
+        name="trunk",
+    )(z, action)
+
+
+def _head(model, pooled, out_dim: int, name: str):
+    """A one-hidden-layer MLP head of ``model`` on the pooled embedding."""
+    return MLP(
+        [model.head_hidden], out_dim, dtype=model.dtype, param_dtype=model.param_dtype, name=name
+    )(pooled)
+
+
 class RewardModel(nn.Module):
     """``R(z, a) = MLP(mean_i embed_i)`` with action-conditioned GNN embeddings (paper eq. 6).
 
@@ -239,20 +261,8 @@ class RewardModel(nn.Module):
 
     @nn.compact
     def __call__(self, z: jax.Array, action: jax.Array) -> jax.Array:
-        pooled = _PooledGNN(
-            self.embed_dim,
-            self.hidden,
-            self.num_layers,
-            self.action_in_edges,
-            self.action_in_nodes,
-            self.dtype,
-            self.param_dtype,
-            name="trunk",
-        )(z, action)
-        out = MLP(
-            [self.head_hidden], 1, dtype=self.dtype, param_dtype=self.param_dtype, name="head"
-        )(pooled)
-        return out[..., 0]
+        pooled = _trunk(self, z, action, self.action_in_edges, self.action_in_nodes)
+        return _head(self, pooled, 1, "head")[..., 0]
 
 
 class ValueModel(nn.Module):
@@ -270,20 +280,8 @@ class ValueModel(nn.Module):
 
     @nn.compact
     def __call__(self, z: jax.Array) -> jax.Array:
-        pooled = _PooledGNN(
-            self.embed_dim,
-            self.hidden,
-            self.num_layers,
-            False,
-            False,
-            self.dtype,
-            self.param_dtype,
-            name="trunk",
-        )(z, None)
-        out = MLP(
-            [self.head_hidden], 1, dtype=self.dtype, param_dtype=self.param_dtype, name="head"
-        )(pooled)
-        return out[..., 0]
+        pooled = _trunk(self, z)
+        return _head(self, pooled, 1, "head")[..., 0]
 
 
 class DiscreteActor(nn.Module):
@@ -302,23 +300,8 @@ class DiscreteActor(nn.Module):
 
     @nn.compact
     def __call__(self, z: jax.Array) -> jax.Array:
-        pooled = _PooledGNN(
-            self.embed_dim,
-            self.hidden,
-            self.num_layers,
-            False,
-            False,
-            self.dtype,
-            self.param_dtype,
-            name="trunk",
-        )(z, None)
-        return MLP(
-            [self.head_hidden],
-            self.num_actions,
-            dtype=self.dtype,
-            param_dtype=self.param_dtype,
-            name="head",
-        )(pooled)
+        pooled = _trunk(self, z)
+        return _head(self, pooled, self.num_actions, "head")
 
 
 class ContinuousActor(nn.Module):
@@ -339,30 +322,9 @@ class ContinuousActor(nn.Module):
 
     @nn.compact
     def __call__(self, z: jax.Array) -> tuple[jax.Array, jax.Array]:
-        pooled = _PooledGNN(
-            self.embed_dim,
-            self.hidden,
-            self.num_layers,
-            False,
-            False,
-            self.dtype,
-            self.param_dtype,
-            name="trunk",
-        )(z, None)
-        mean = MLP(
-            [self.head_hidden],
-            self.action_dim,
-            dtype=self.dtype,
-            param_dtype=self.param_dtype,
-            name="mean_head",
-        )(pooled)
-        log_std = MLP(
-            [self.head_hidden],
-            self.action_dim,
-            dtype=self.dtype,
-            param_dtype=self.param_dtype,
-            name="log_std_head",
-        )(pooled)
+        pooled = _trunk(self, z)
+        mean = _head(self, pooled, self.action_dim, "mean_head")
+        log_std = _head(self, pooled, self.action_dim, "log_std_head")
         return mean, jnp.clip(log_std, LOG_STD_MIN, LOG_STD_MAX)
 
 

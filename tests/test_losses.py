@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from numpy_params import draw_params
 
 from roca_jax.losses import (
     Transition,
@@ -106,16 +107,8 @@ def _random_params(models, obs, shared_world_model=True, seed=0):
     shapes = jax.eval_shape(
         lambda k: init_params(models, k, obs, shared_world_model), jax.random.key(0)
     )
-    rng = np.random.default_rng(seed)
-
-    def draw(path, leaf):
-        name = path[-1].key
-        if name == "kernel":
-            return jnp.asarray(rng.normal(size=leaf.shape) / np.sqrt(leaf.shape[-2]), leaf.dtype)
-        return jnp.asarray((name == "scale") + 0.3 * rng.normal(size=leaf.shape), leaf.dtype)
-
-    wm, value, actor = jax.tree_util.tree_map_with_path(draw, shapes)
-    target_value = jax.tree_util.tree_map_with_path(draw, shapes[1])
+    wm, value, actor = draw_params(shapes, seed, noise=0.3)
+    target_value = draw_params(shapes[1], seed + 1, noise=0.3)
     return wm, value, target_value, actor
 
 

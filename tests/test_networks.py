@@ -5,6 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from numpy_params import draw_params
 
 from roca_jax.networks import (
     GNN,
@@ -38,16 +39,7 @@ def inputs():
 def _init(model, *args, seed=0):
     """Random parameters without running Flax's initialisers, whose many small random ops
     each compile on a CPU: shapes from ``eval_shape``, values from numpy."""
-    shapes = jax.eval_shape(model.init, jax.random.key(0), *args)
-    rng = np.random.default_rng(seed)
-
-    def draw(path, leaf):
-        name = path[-1].key
-        if name == "kernel":
-            return jnp.asarray(rng.normal(size=leaf.shape) / np.sqrt(leaf.shape[-2]), leaf.dtype)
-        return jnp.asarray((name == "scale") + 0.1 * rng.normal(size=leaf.shape), leaf.dtype)
-
-    return jax.tree_util.tree_map_with_path(draw, shapes)
+    return draw_params(jax.eval_shape(model.init, jax.random.key(0), *args), seed, noise=0.1)
 
 
 def _apply(model, method=None):
