@@ -6,6 +6,9 @@ STAMP := $(VENV)/.installed
 PY := $(VENV)/bin/python
 
 TASK ?= navigation5x5
+OBS ?= state
+SEEDS ?= 1
+PRESET ?=
 ARGS ?=
 
 .PHONY: venv train test test-learning bench lint montage clean
@@ -19,7 +22,7 @@ $(STAMP): pyproject.toml constraints.txt
 venv: $(STAMP)
 
 train: $(STAMP)
-	$(PY) -m roca_jax.train --task $(TASK) $(ARGS)
+	$(PY) -m roca_jax.train --task $(TASK) --obs $(OBS) --seeds $(SEEDS) $(if $(PRESET),--preset $(PRESET)) $(ARGS)
 
 test: $(STAMP)
 	$(PY) -m pytest -q
@@ -27,8 +30,11 @@ test: $(STAMP)
 test-learning: $(STAMP)
 	$(PY) -m pytest -q -m slow -o addopts=""
 
+DEVICE = $$($(PY) -c "import jax; print(jax.devices()[0].platform)")
+
 bench: $(STAMP)
-	$(PY) -m experiments.bench_envs --out experiments/results/bench_envs_$$($(PY) -c "import jax; print(jax.devices()[0].platform)").json $(ARGS)
+	$(PY) -m experiments.bench_envs --out experiments/results/bench_envs_$(DEVICE).json
+	$(PY) -m experiments.bench_updates --loop --out experiments/results/bench_updates_$(DEVICE).json
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

@@ -170,10 +170,16 @@ PRESETS: dict[str, dict] = {
         num_layers=2,
         embed_dim=64,
         head_hidden=64,
-        lr_actor=1e-3,
-        lr_value=1e-3,
-        lr_world_model=1e-3,
-        lr_alpha=1e-3,
+        # Four updates per vectorised step (a replay ratio of 1/2 with 8 envs) at the paper's
+        # learning rates: with 1e-3 and one update the Q gaps of 0.01-0.02 between moves were
+        # learned on some seeds only, and unlearned again on others.
+        updates_per_step=4,
+        # With 4-16 actions and a -0.01 step reward, the paper's 0.6 x log|A| entropy target
+        # and alpha 0.1 make the entropy bonus worth more than finishing an episode: the greedy
+        # policy learns Navigation3x3 by 2.5k steps, then unlearns it by 10k (measured). A
+        # lower target and a small initial alpha keep it solved.
+        target_entropy_coef=0.3,
+        init_alpha=0.01,
     ),
 }
 

@@ -179,13 +179,13 @@ class Trainer:
         return runner, episode
 
     # ----------------------------------------------------------------- init
-    def init(self, key, config: TrainConfig) -> RunnerState:
-        c = self.config
-        k_params, k_env, k_prefill, key = jax.random.split(key, 4)
+    def init_train_state(self, key, config: TrainConfig) -> TrainState:
+        """Networks, targets (copies of the online networks) and the four optimizers."""
         example = jnp.zeros((1, self.num_slots, self.slot_dim))
-        wm, values, actor = init_params(self.models, k_params, example, c.shared_world_model)
+        wm, values, actor = init_params(self.models, key, example,
+                                        self.config.shared_world_model)
         log_alpha = jnp.log(jnp.asarray(config.init_alpha, jnp.float32))
-        ts = TrainState(
+        return TrainState(
             wm=wm, values=values, target_values=values, target_wm=wm, actor=actor,
             log_alpha=log_alpha,
             opt_wm=_adam(config.lr_world_model).init(wm),
@@ -194,6 +194,11 @@ class Trainer:
             opt_alpha=_adam(config.lr_alpha).init(log_alpha),
             updates=jnp.zeros((), jnp.int32),
         )
+
+    def init(self, key, config: TrainConfig) -> RunnerState:
+        c = self.config
+        k_params, k_env, k_prefill, key = jax.random.split(key, 4)
+        ts = self.init_train_state(k_params, config)
         _, env_state = jax.vmap(self.env.reset, in_axes=(0, None))(
             jax.random.split(k_env, c.num_envs), self.env_params
         )

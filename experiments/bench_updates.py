@@ -1,0 +1,156 @@
+"""ROCA update throughput at the paper's sizes, and whole-loop environment steps per second.
+
+    python -m experiments.bench_updates [--seeds 1 8] [--dtypes float32 bfloat16]
+                                        [--out experiments/results/bench_updates_<device>.json]
+
+One update = world-model, critic (all-actions discrete target), actor and temperature steps
+on a replay batch, plus the Polyak targets: K=6 slots of 64 dims, 16 actions, batch 128,
+hidden 512, three hidden layers (``--slots/--slot-dim/--actions/--batch`` change them).
+FLOPs per update come from XLA's cost analysis of the compiled update; the floor is those
+FLOPs over a measured large-matmul rate in the same dtype, and the table prints the ratio.
+The whole loop (``run_chunk``: act, step, store, update, evaluate) is timed on Navigation5x5
+with state observations and the paper preset.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import statistics
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+
+from roca_jax.config import make_config, stack_configs
+from roca_jax.losses import Transition
+from roca_jax.trainer import Trainer, make_train
+
+
+def median_seconds(fn, *args, repeats=5):
+    jax.block_until_ready(fn(*args))
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def matmul_rate(dtype) -> float:
+    n = 8192 if jax.default_backend() != "cpu" else 1024
+    a = jax.random.normal(jax.random.key(0), (n, n), dtype)
+    b = jax.random.normal(jax.random.key(1), (n, n), dtype)
+    f = jax.jit(lambda a, b: a @ b)
+    return 2 * n**3 / median_seconds(f, a, b)
+
+
+def bench_updates(args, dtype_name: str, seeds: int, iters: int):
+    base = make_train(make_config("Navigation5x5", "paper", compute_dtype=dtype_name,
+                                  batch_size=args.batch, buffer_size=4096,
+                                  prefill_steps=4096, total_steps=10**6))
+    from roca_jax.losses import make_models
+    from roca_jax.replay import ReplayBuffer
+
+    models = make_models(True, args.actions, dtype=base.models.transition.dtype)
+    trainer = Trainer(config=base.config, env=base.env, env_params=base.env_params,
+                      models=models, buffer=ReplayBuffer(4096, args.batch),
+                      num_slots=args.slots, slot_dim=args.slot_dim)
+    cfg = stack_configs([trainer.config] * seeds)
+
+    def setup(key):
+        k_ts, k_data = jax.random.split(key)
+        ts = trainer.init_train_state(k_ts, trainer.config)
+        ks = jax.random.split(k_data, 3)
+        example = Transition(
+            obs=jax.random.normal(ks[0], (4096, args.slots, args.slot_dim)),
+            action=jax.random.randint(ks[1], (4096,), 0, args.actions),
+            reward=jax.random.normal(ks[2], (4096,)),
+            next_obs=jax.random.normal(ks[0], (4096, args.slots, args.slot_dim)) * 0.5,
+            terminated=jnp.zeros((4096,)),
+        )
+        buf = trainer.buffer.init(jax.tree.map(lambda x: x[0], example))
+        return ts, trainer.buffer.add(buf, example)
+
+    keys = jax.vmap(jax.random.key)(jnp.arange(seeds))
+    ts, buf = jax.jit(jax.vmap(setup))(keys)
+
+    def many(ts, buf, key, cfg):
+        def body(ts, k):
+            return trainer.update(ts, buf, k, cfg)[0], None
+        return jax.lax.scan(body, ts, jax.random.split(key, iters))[0]
+
+    fn = jax.jit(jax.vmap(many))
+    seconds = median_seconds(fn, ts, buf, keys, cfg, repeats=3) / iters
+    single = jax.jit(lambda ts, buf, key: trainer.update(ts, buf, key, trainer.config)[0])
+    one = jax.tree.map(lambda x: x[0], (ts, buf))
+    cost = single.lower(*one, keys[0]).compile().cost_analysis()
+    cost = cost[0] if isinstance(cost, list) else cost
+    return seconds, float(cost.get("flops", float("nan")))
+
+
+def bench_loop(seeds: int, dtype_name: str):
+    trainer = make_train(make_config("Navigation5x5", "paper", compute_dtype=dtype_name,
+                                     eval_every=1600, total_steps=10**6, buffer_size=100_000))
+    cfg = stack_configs([trainer.config] * seeds)
+    keys = jax.vmap(jax.random.key)(jnp.arange(seeds))
+    runner = jax.jit(jax.vmap(trainer.init))(keys, cfg)
+    chunk = jax.jit(jax.vmap(trainer.run_chunk))
+    seconds = median_seconds(lambda r: chunk(r, cfg)[1]["env_steps"], runner, repeats=3)
+    return trainer.config.iters_per_eval * trainer.config.num_envs * seeds / seconds
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[1, 8])
+    parser.add_argument("--dtypes", nargs="+", default=["float32", "bfloat16"])
+    parser.add_argument("--slots", type=int, default=6)
+    parser.add_argument("--slot-dim", type=int, default=64)
+    parser.add_argument("--actions", type=int, default=16)
+    parser.add_argument("--batch", type=int, default=128)
+    parser.add_argument("--iters", type=int, default=20)
+    parser.add_argument("--loop", action="store_true", help="also time the whole loop")
+    parser.add_argument("--out", default=None)
+    args = parser.parse_args(argv)
+    device = jax.devices()[0]
+    kind = getattr(device, "device_kind", device.platform)
+    print(f"ROCA update at K={args.slots}, D={args.slot_dim}, |A|={args.actions}, batch "
+          f"{args.batch}, hidden 512 on {kind}, jax {jax.__version__}")
+    rows = []
+    for dtype_name in args.dtypes:
+        rate = matmul_rate(jnp.bfloat16 if dtype_name == "bfloat16" else jnp.float32)
+        for seeds in args.seeds:
+            seconds, flops = bench_updates(args, dtype_name, seeds, args.iters)
+            floor = flops / rate
+            row = {"dtype": dtype_name, "seeds": seeds, "ms_per_seed_update": 1e3 * seconds
+                   / seeds, "updates_per_s": seeds / seconds, "tflop_per_update": flops / 1e12,
+                   "matmul_tflops": rate / 1e12, "floor_ms": 1e3 * floor,
+                   "ratio_to_floor": seconds / seeds / floor}
+            rows.append(row)
+            print(f"  {dtype_name:8s} {seeds} seed(s): {row['ms_per_seed_update']:8.2f} ms per "
+                  f"seed-update ({row['updates_per_s']:7.1f} updates/s), "
+                  f"{row['tflop_per_update']:.3f} TFLOP/update, floor {row['floor_ms']:.2f} ms "
+                  f"at {row['matmul_tflops']:.1f} TFLOP/s -> {row['ratio_to_floor']:.1f}x floor",
+                  flush=True)
+    loop = []
+    if args.loop:
+        for seeds in args.seeds:
+            rate = bench_loop(seeds, args.dtypes[-1])
+            loop.append({"seeds": seeds, "dtype": args.dtypes[-1], "env_steps_per_s": rate})
+            print(f"  whole loop, Navigation5x5 state, paper preset, {seeds} seed(s): "
+                  f"{rate:,.0f} env steps/s", flush=True)
+    result = {"benchmark": "roca_update", "device": kind, "jax": jax.__version__,
+              "date": datetime.date.today().isoformat(),
+              "command": "python -m experiments.bench_updates " + " ".join(
+                  sys.argv[1:] if argv is None else argv),
+              "updates": rows, "whole_loop": loop}
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump(result, f, indent=2)
+    return result
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,90 @@
+"""The training command line at tiny sizes: run folder contents, resume, errors."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from roca_jax.train import main
+
+TINY = ["--set", "num_envs=4", "--set", "prefill_steps=16", "--set", "buffer_size=64",
+        "--set", "batch_size=8", "--set", "eval_every=16", "--set", "eval_episodes=3",
+        "--set", "hidden=8", "--set", "num_layers=1", "--set", "embed_dim=8",
+        "--set", "head_hidden=8", "--set", "updates_per_step=1"]
+
+
+def run(tmp_path, name, *extra):
+    return main(["--task", "navigation3x3", "--preset", "quick", "--steps", "64", "--seeds",
+                 "2", "--run-dir", str(tmp_path / name), *TINY, *extra])
+
+
+def rows(path):
+    with open(path / "metrics.jsonl") as f:
+        return [json.loads(line) for line in f]
+
+
+@pytest.fixture(scope="module")
+def full_run(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("runs")
+    summary = run(tmp, "full")
+    return tmp / "full", summary
+
+
+def test_a_run_leaves_config_metrics_events_checkpoints_and_curve(full_run):
+    path, summary = full_run
+    assert sorted(os.listdir(path)) == ["checkpoints", "config.json", "eval_curve.png",
+                                        "metrics.jsonl", "tb"]
+    saved = json.load(open(path / "config.json"))
+    assert saved["seeds"] == 2 and saved["config"]["task"] == "Navigation3x3"
+    r = rows(path)
+    assert [(x["chunk"], x["seed"]) for x in r] == [(1, 0), (1, 1), (2, 0), (2, 1), (3, 0),
+                                                     (3, 1)]
+    assert [x["env_steps"] for x in r[::2]] == [32, 48, 64]
+    assert all(np.isfinite(x["critic_loss"]) for x in r)
+    assert sorted(os.listdir(path / "tb")) == ["seed0", "seed1"]
+    assert any(f.startswith("events.out.tfevents") for f in os.listdir(path / "tb" / "seed0"))
+    assert sorted(os.listdir(path / "checkpoints")) == ["2", "3"]  # the newest two are kept
+    final = [x["eval_return"] for x in r if x["chunk"] == 3]
+    assert summary["final_eval_return_mean"] == pytest.approx(np.mean(final))
+    # The uniform random policy on Navigation3x3 over 100 episodes of seed 0.
+    assert summary["random_policy_return"] == pytest.approx(0.2216, abs=1e-3)
+
+
+def test_resume_continues_with_the_same_numbers(full_run, tmp_path):
+    path, _ = full_run
+    stopped = run(tmp_path, "split", "--stop-after", "1")
+    assert stopped["stopped_at"] == 1
+    assert len(rows(tmp_path / "split")) == 2
+    main(["--resume", "--run-dir", str(tmp_path / "split")])
+    a, b = rows(path), rows(tmp_path / "split")
+    assert [(x["chunk"], x["seed"]) for x in a] == [(x["chunk"], x["seed"]) for x in b]
+    for x, y in zip(a, b, strict=True):
+        for key in ("critic_loss", "actor_loss", "transition_loss", "eval_return", "alpha"):
+            assert x[key] == pytest.approx(y[key], rel=1e-5, abs=1e-7), key
+
+
+def test_non_finite_losses_stop_the_run_naming_the_loss_and_step(tmp_path, capsys):
+    with pytest.raises(SystemExit) as stop:
+        run(tmp_path, "nan", "--set", "init_alpha=1e38", "--set", "beta_reward=1e38")
+    assert stop.value.code == 1
+    err = capsys.readouterr().err
+    assert "non-finite" in err and "at environment step 32" in err
+    assert "last good checkpoint is number None" in err
+
+
+@pytest.mark.parametrize(
+    "args,message",
+    [(["--task", "navigation7x7"], "unknown task 'navigation7x7'"),
+     (["--resume", "--run-dir", "/nonexistent/run"], "--resume needs --run-dir of an existing"),
+     (["--set", "batch_size=999", "--set", "prefill_steps=16"],
+      "batch_size=999 is larger than prefill_steps=16"),
+     (["--set", "gama=0.9"], r"unknown config fields \['gama'\]"),
+     (["--seeds", "0"], "--seeds=0 must be at least 1")],
+)
+def test_bad_arguments_give_a_clear_error(args, message, capsys):
+    with pytest.raises(SystemExit) as stop:
+        main(["--preset", "quick", *args])
+    assert stop.value.code == 2
+    import re
+    assert re.search(message, capsys.readouterr().err)
