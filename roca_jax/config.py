@@ -17,6 +17,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+import envs
+
 
 def static(default):
     return struct.field(pytree_node=False, default=default)
@@ -161,19 +163,18 @@ PRESETS: dict[str, dict] = {
     "paper": {},
     "quick": dict(
         num_envs=8,
-        total_steps=20_000,
         prefill_steps=500,
         buffer_size=50_000,
         batch_size=64,
-        eval_every=2_000,
         hidden=64,
         num_layers=2,
         embed_dim=64,
         head_hidden=64,
-        # Four updates per vectorised step (a replay ratio of 1/2 with 8 envs) at the paper's
-        # learning rates: with 1e-3 and one update the Q gaps of 0.01-0.02 between moves were
-        # learned on some seeds only, and unlearned again on others.
-        updates_per_step=4,
+        # One update per vectorised step keeps a 5x5 task's run within 15 minutes on a 2-core
+        # CPU (an update there costs about 0.18 s: the all-actions target runs the world model
+        # for 16 actions x 20 edges per sample). Navigation3x3 overrides this below.
+        total_steps=30_000,
+        eval_every=3_000,
         # With 4-16 actions and a -0.01 step reward, the paper's 0.6 x log|A| entropy target
         # and alpha 0.1 make the entropy bonus worth more than finishing an episode: the greedy
         # policy learns Navigation3x3 by 2.5k steps, then unlearns it by 10k (measured). A
@@ -184,11 +185,23 @@ PRESETS: dict[str, dict] = {
 }
 
 
+#: Per-task refinements of a preset, applied on top of it.
+TASK_PRESETS: dict[tuple[str, str], dict] = {
+    # Four updates per vectorised step (a replay ratio of 1/2 with 8 envs) at the paper's
+    # learning rates: with lr 1e-3 and one update the Q gaps of 0.01-0.02 between moves were
+    # learned on some seeds only, and unlearned again on others.
+    ("quick", "Navigation3x3"): dict(updates_per_step=4, total_steps=20_000, eval_every=2_000),
+}
+
+
 def make_config(task: str, preset: str = "paper", **overrides) -> TrainConfig:
+    """The preset's config for ``task`` (case and ``_`` ignored), then ``overrides``."""
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; known presets: {', '.join(PRESETS)}")
+    task = envs.resolve_name(task)
     fields = {f.name for f in dataclasses.fields(TrainConfig)}
     unknown = sorted(set(overrides) - fields)
     if unknown:
         raise ValueError(f"unknown config fields {unknown}; known: {sorted(fields)}")
-    return TrainConfig(task=task, **{**PRESETS[preset], **overrides})
+    by_task = TASK_PRESETS.get((preset, task), {})
+    return TrainConfig(task=task, **{**PRESETS[preset], **by_task, **overrides})

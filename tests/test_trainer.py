@@ -12,7 +12,7 @@ from roca_jax.trainer import make_train, polyak
 
 TINY = dict(num_envs=4, total_steps=48, prefill_steps=16, buffer_size=64, batch_size=8,
             eval_every=16, eval_episodes=3, hidden=8, num_layers=1, embed_dim=8,
-            head_hidden=8)
+            head_hidden=8, updates_per_step=1)
 
 
 @pytest.fixture(scope="module")
