@@ -25,7 +25,8 @@ import jax
 import jax.numpy as jnp
 
 from roca_jax.config import make_config, stack_configs
-from roca_jax.losses import Transition
+from roca_jax.losses import Transition, make_models
+from roca_jax.replay import ReplayBuffer
 from roca_jax.trainer import Trainer, make_train
 
 
@@ -51,9 +52,6 @@ def bench_updates(args, dtype_name: str, seeds: int, iters: int):
     base = make_train(make_config("Navigation5x5", "paper", compute_dtype=dtype_name,
                                   batch_size=args.batch, buffer_size=4096,
                                   prefill_steps=4096, total_steps=10**6))
-    from roca_jax.losses import make_models
-    from roca_jax.replay import ReplayBuffer
-
     models = make_models(True, args.actions, dtype=base.models.transition.dtype)
     trainer = Trainer(config=base.config, env=base.env, env_params=base.env_params,
                       models=models, buffer=ReplayBuffer(4096, args.batch),
