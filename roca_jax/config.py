@@ -160,7 +160,12 @@ def stack_configs(configs: list[TrainConfig]) -> TrainConfig:
 #: Presets. ``paper``: the paper's hyperparameters (REFERENCE.md section 4). ``quick``: small
 #: networks that learn the small tasks on a 2-core CPU in minutes.
 PRESETS: dict[str, dict] = {
-    "paper": {},
+    # The paper does not state the initial temperature (the authors' discrete SAC code: 0.1).
+    # Measured on Navigation5x5 (experiments/results/NOTES.md): starting at 0.1, the entropy
+    # bonus (alpha x entropy, about 0.27 per step at first) dwarfs the -0.01 step reward and
+    # the greedy return stays below 2 for 300k steps; starting at 0.005 all three seeds
+    # solve the task by 95k steps.
+    "paper": dict(init_alpha=0.005),
     "quick": dict(
         num_envs=8,
         prefill_steps=500,

@@ -49,19 +49,25 @@ class RunLog:
 
 
 def plot_curve(rows: list[dict], path: str, title: str, baseline: float | None = None) -> None:
-    """Evaluation return against environment steps, mean +- std over seeds."""
+    """Evaluation returns (greedy, and sampled where logged) against environment steps, mean +-
+    std over seeds."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     steps = sorted({r["env_steps"] for r in rows})
-    by_step = {s: [r["eval_return"] for r in rows if r["env_steps"] == s] for s in steps}
-    mean = np.array([np.mean(by_step[s]) for s in steps])
-    std = np.array([np.std(by_step[s]) for s in steps])
     fig, ax = plt.subplots(figsize=(6, 4))
-    ax.plot(steps, mean, label="greedy evaluation return")
-    ax.fill_between(steps, mean - std, mean + std, alpha=0.3)
+    curves = [("eval_return", "greedy evaluation return"),
+              ("eval_return_sampled", "sampled-policy evaluation return")]
+    for key, label in curves:
+        if not all(key in r for r in rows):
+            continue
+        by_step = {s: [r[key] for r in rows if r["env_steps"] == s] for s in steps}
+        mean = np.array([np.mean(by_step[s]) for s in steps])
+        std = np.array([np.std(by_step[s]) for s in steps])
+        ax.plot(steps, mean, label=label)
+        ax.fill_between(steps, mean - std, mean + std, alpha=0.3)
     if baseline is not None:
         ax.axhline(baseline, color="gray", linestyle="--", label="uniform random policy")
     ax.set_xlabel("environment steps")

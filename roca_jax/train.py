@@ -186,7 +186,8 @@ def main(argv=None) -> dict:
         ret = metrics["eval_return"]
         print(f"[{bar}] {int(metrics['env_steps'][0]):>9,} steps  "
               f"{steps_per_chunk / seconds:>9,.0f} steps/s  eval return {ret.mean():+.3f}"
-              f" +- {ret.std():.3f}  train return {metrics['train_return'].mean():+.3f}  "
+              f" +- {ret.std():.3f}  sampled {metrics['eval_return_sampled'].mean():+.3f}  "
+              f"train return {metrics['train_return'].mean():+.3f}  "
               f"alpha {metrics['alpha'].mean():.4f}", flush=True)
     log.close()
     if stop < config.num_evals:

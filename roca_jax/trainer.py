@@ -224,15 +224,25 @@ class Trainer:
 
     # ----------------------------------------------------------- training
     def evaluate(self, actor_params, key):
-        def policy(k, obs, state):
-            del obs
-            z = self.env.object_features(state, self.env_params)
-            return self.act(actor_params, z, k, greedy=True)
+        """``eval_episodes`` episodes with the greedy policy (the actor's most probable action:
+        the headline ``eval_return``) and as many with actions sampled from the policy
+        (``eval_return_sampled``): a deterministic policy in a deterministic task can repeat a
+        blocked move for a whole episode, which the sampled one escapes."""
+        def policy(greedy):
+            def act(k, obs, state):
+                del obs
+                z = self.env.object_features(state, self.env_params)
+                return self.act(actor_params, z, k, greedy=greedy)
+            return act
 
-        out = run_episodes(self.env, self.env_params, policy, key, self.config.eval_episodes,
-                           int(self.env_params.max_steps))
+        k_greedy, k_sampled = jax.random.split(key)
+        n, steps = self.config.eval_episodes, int(self.env_params.max_steps)
+        out = run_episodes(self.env, self.env_params, policy(True), k_greedy, n, steps)
+        sampled = run_episodes(self.env, self.env_params, policy(False), k_sampled, n, steps)
         return {"eval_return": out["return"].mean(), "eval_return_std": out["return"].std(),
-                "eval_success": out["success"].mean()}
+                "eval_success": out["success"].mean(),
+                "eval_return_sampled": sampled["return"].mean(),
+                "eval_success_sampled": sampled["success"].mean()}
 
     def run_chunk(self, runner: RunnerState, config: TrainConfig):
         c = self.config

@@ -125,3 +125,28 @@ def test_config_json_round_trip():
     assert TrainConfig.from_json(cfg.to_json()) == cfg
     with pytest.raises(ValueError, match=r"unknown config fields \['bogus'\]"):
         TrainConfig.from_json('{"bogus": 1}')
+
+
+def test_evaluation_reports_the_greedy_and_the_sampled_policy(trainer):
+    """With an all-zero actor every logit is 0: greedy evaluation always plays action 0, the
+    sampled one draws uniformly; each must equal that policy run on its own key."""
+    from roca_jax.evaluation import run_episodes
+
+    ts = trainer.init_train_state(jax.random.key(0), trainer.config)
+    actor = jax.tree.map(jnp.zeros_like, ts.actor)
+    key = jax.random.key(7)
+    out = jax.jit(trainer.evaluate)(actor, key)
+    k_greedy, k_sampled = jax.random.split(key)
+    env, params, n = trainer.env, trainer.env_params, trainer.config.eval_episodes
+
+    def always_zero(k, obs, state):
+        return jnp.zeros((), jnp.int32)
+
+    def uniform(k, obs, state):
+        return jax.random.categorical(k, jnp.zeros(trainer.models.action_size))
+
+    greedy = run_episodes(env, params, always_zero, k_greedy, n, int(params.max_steps))
+    sampled = run_episodes(env, params, uniform, k_sampled, n, int(params.max_steps))
+    np.testing.assert_allclose(out["eval_return"], greedy["return"].mean(), atol=1e-6)
+    np.testing.assert_allclose(out["eval_return_sampled"], sampled["return"].mean(), atol=1e-6)
+    np.testing.assert_allclose(out["eval_success_sampled"], sampled["success"].mean())
