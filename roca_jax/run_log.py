@@ -10,24 +10,31 @@ import numpy as np
 
 
 class RunLog:
-    def __init__(self, run_dir: str, num_seeds: int):
+    """``tags``: per vmapped member, what identifies it in each row (its ``seed`` and, in a
+    sweep, the swept fields' values); default: member ``s`` is seed ``s``."""
+
+    def __init__(self, run_dir: str, num_members: int, tags: list[dict] | None = None):
         from tensorboardX import SummaryWriter
 
         self.run_dir = run_dir
         self.path = os.path.join(run_dir, "metrics.jsonl")
-        self._writers = [SummaryWriter(os.path.join(run_dir, "tb", f"seed{s}"))
-                         for s in range(num_seeds)]
+        self.tags = tags or [{"seed": s} for s in range(num_members)]
+        swept = len(self.tags[0]) > 1
+        self._writers = [
+            SummaryWriter(os.path.join(run_dir, "tb", _tb_name(tag) if swept else f"seed{m}"))
+            for m, tag in enumerate(self.tags)
+        ]
 
     def write(self, chunk: int, metrics: dict[str, np.ndarray]) -> None:
-        """``metrics``: name -> ``[num_seeds]`` array for one evaluation."""
+        """``metrics``: name -> ``[num_members]`` array for one evaluation."""
         with open(self.path, "a") as f:
-            for seed, writer in enumerate(self._writers):
-                row = {k: float(v[seed]) for k, v in metrics.items()}
-                row.update(chunk=chunk, seed=seed)
+            for member, writer in enumerate(self._writers):
+                row = {k: float(v[member]) for k, v in metrics.items()}
+                row.update(chunk=chunk, **self.tags[member])
                 f.write(json.dumps(row) + "\n")
                 step = int(row["env_steps"])
                 for name, value in row.items():
-                    if name not in ("chunk", "seed", "env_steps"):
+                    if name not in ("chunk", "env_steps") and name not in self.tags[member]:
                         writer.add_scalar(name, value, step)
                 writer.flush()
 
@@ -48,32 +55,49 @@ class RunLog:
             w.close()
 
 
-def plot_curve(rows: list[dict], path: str, title: str, baseline: float | None = None) -> None:
-    """Evaluation returns (greedy, and sampled where logged) against environment steps, mean +-
-    std over seeds."""
+def _tb_name(tag: dict) -> str:
+    return "_".join(f"{k}{v}" for k, v in tag.items())
+
+
+def group_by_point(rows: list[dict], swept: list[str]) -> dict[str, list[dict]]:
+    """Rows per grid point of a sweep (label ``"field=value ..."``), in first-seen order;
+    one group ``""`` holding every row without a sweep."""
+    groups: dict[str, list[dict]] = {}
+    for r in rows:
+        label = " ".join(f"{k}={r[k]:g}" for k in swept)
+        groups.setdefault(label, []).append(r)
+    return groups
+
+
+def plot_curve(rows: list[dict], path: str, title: str, baseline: float | None = None,
+               swept: list[str] = ()) -> None:
+    """Evaluation returns (greedy, and sampled where logged) against environment steps, mean
+    +- std over seeds; one pair of curves per grid point of a sweep (fields ``swept``)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    steps = sorted({r["env_steps"] for r in rows})
-    fig, ax = plt.subplots(figsize=(6, 4))
-    curves = [("eval_return", "greedy evaluation return"),
-              ("eval_return_sampled", "sampled-policy evaluation return")]
-    for key, label in curves:
-        if not all(key in r for r in rows):
-            continue
-        by_step = {s: [r[key] for r in rows if r["env_steps"] == s] for s in steps}
-        mean = np.array([np.mean(by_step[s]) for s in steps])
-        std = np.array([np.std(by_step[s]) for s in steps])
-        ax.plot(steps, mean, label=label)
-        ax.fill_between(steps, mean - std, mean + std, alpha=0.3)
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    curves = [("eval_return", "greedy", "-"), ("eval_return_sampled", "sampled", ":")]
+    for g, (label, group) in enumerate(group_by_point(rows, list(swept)).items()):
+        steps = sorted({r["env_steps"] for r in group})
+        for key, mode, style in curves:
+            if not all(key in r for r in group):
+                continue
+            by_step = {s: [r[key] for r in group if r["env_steps"] == s] for s in steps}
+            mean = np.array([np.mean(by_step[s]) for s in steps])
+            std = np.array([np.std(by_step[s]) for s in steps])
+            color = f"C{g}"
+            name = f"{mode} evaluation return" + (f", {label}" if label else "")
+            ax.plot(steps, mean, style, color=color, label=name)
+            ax.fill_between(steps, mean - std, mean + std, alpha=0.2, color=color)
     if baseline is not None:
         ax.axhline(baseline, color="gray", linestyle="--", label="uniform random policy")
     ax.set_xlabel("environment steps")
     ax.set_ylabel("return")
     ax.set_title(title)
-    ax.legend()
+    ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)

@@ -13,6 +13,8 @@ greedy policy (the actor's most probable action), per seed.
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import itertools
 import json
 import os
 import sys
@@ -56,6 +58,10 @@ def parse_args(argv=None):
     parser.add_argument("--steps", type=int, default=None, help="total environment steps")
     parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                         help="override a config field (repeatable), e.g. --set gamma=0.95")
+    parser.add_argument("--sweep", action="append", default=[], metavar="FIELD=V1,V2,...",
+                        help="a grid over numeric config fields (repeatable: the product of "
+                        "all), every point with every seed, all in one compiled program, "
+                        "e.g. --sweep target_entropy_coef=0.3,0.6")
     parser.add_argument("--run-dir", default=None)
     parser.add_argument("--resume", action="store_true",
                         help="continue the run in --run-dir from its newest checkpoint")
@@ -79,6 +85,41 @@ def build_config(args, parser_error) -> TrainConfig:
         preset = "quick" if jax.default_backend() == "cpu" else "paper"
         print(f"no --preset given: using '{preset}' on {jax.default_backend()}")
     return make_config(envs.resolve_name(args.task), preset, obs_mode=args.obs, **overrides)
+
+
+def parse_sweep(items: list[str], parser_error) -> dict[str, list]:
+    """``["lr_value=1e-4,3e-4"]`` -> ``{"lr_value": [1e-4, 3e-4]}``, fields checked."""
+    fields = {f.name: f for f in dataclasses.fields(TrainConfig)}
+    sweep = {}
+    for item in items:
+        field, sep, values = item.partition("=")
+        if not sep or not values:
+            parser_error(f"--sweep {item!r}: expected FIELD=V1,V2,...")
+        if field not in fields:
+            parser_error(f"--sweep {item!r}: unknown config field {field!r}; known: "
+                         f"{', '.join(sorted(fields))}")
+        if not fields[field].metadata.get("pytree_node", True):
+            parser_error(f"--sweep {item!r}: {field} fixes shapes or loop lengths, so it "
+                         "cannot vary inside one program; sweepable fields: " + ", ".join(
+                             n for n, f in fields.items() if f.metadata.get("pytree_node", True)))
+        parsed = [_parse_value(v) for v in values.split(",")]
+        bad = [v for v in parsed if not isinstance(v, int | float) or isinstance(v, bool)]
+        if bad:
+            parser_error(f"--sweep {item!r}: values {bad} are not numbers")
+        if field in sweep:
+            parser_error(f"--sweep names {field} twice")
+        sweep[field] = parsed
+    return sweep
+
+
+def sweep_members(config: TrainConfig, sweep: dict[str, list], num_seeds: int, first_seed: int):
+    """Every (grid point, seed) pair: ``(configs, seeds, points)``, grid points outermost, so
+    all points share the same seeds."""
+    points = [dict(zip(sweep, values, strict=True))
+              for values in itertools.product(*sweep.values())] or [{}]
+    members = [(point, first_seed + s) for point in points for s in range(num_seeds)]
+    configs = [config.replace(**point).validate() for point, _ in members]
+    return configs, [seed for _, seed in members], [point for point, _ in members]
 
 
 def _finite_metrics(metrics) -> str | None:
@@ -121,11 +162,15 @@ def main(argv=None) -> dict:
                 saved = json.load(f)
             config = TrainConfig.from_json(json.dumps(saved["config"]))
             num_seeds, first_seed = saved["seeds"], saved["first_seed"]
+            sweep = saved.get("sweep", {})
             print(f"resuming {args.run_dir} with its saved config ({num_seeds} seeds)")
         else:
             config = build_config(args, error)
             num_seeds, first_seed = args.seeds, args.seed
+            sweep = parse_sweep(args.sweep, error)
         trainer = make_train(config)
+        member_configs, member_seeds, points = sweep_members(trainer.config, sweep, num_seeds,
+                                                             first_seed)
     except ValueError as err:
         error(str(err))
     config = trainer.config
@@ -134,12 +179,17 @@ def main(argv=None) -> dict:
         "runs", f"{config.task.lower()}-{preset_tag}-{config.obs_mode}-s{num_seeds}")
     os.makedirs(run_dir, exist_ok=True)
 
-    keys = jax.vmap(jax.random.key)(jnp.arange(first_seed, first_seed + num_seeds))
-    configs = stack_configs([config] * num_seeds)
+    members = len(member_seeds)
+    keys = jax.vmap(jax.random.key)(jnp.asarray(member_seeds))
+    configs = stack_configs(member_configs)
+    if sweep:
+        print(f"sweep of {len(points) // num_seeds} grid points x {num_seeds} seed(s) = "
+              f"{members} members in one program: {sweep}")
     init = jax.jit(jax.vmap(trainer.init))
     chunk = jax.jit(jax.vmap(trainer.run_chunk))
     ckpt = Checkpointer(os.path.join(run_dir, "checkpoints"))
-    log = RunLog(run_dir, num_seeds)
+    log = RunLog(run_dir, members, [dict(seed=seed, **point)
+                                    for seed, point in zip(member_seeds, points, strict=True)])
 
     t0 = time.perf_counter()
     runner = init(keys, configs)
@@ -155,15 +205,20 @@ def main(argv=None) -> dict:
     else:
         with open(os.path.join(run_dir, "config.json"), "w") as f:
             json.dump({"config": json.loads(config.to_json()), "seeds": num_seeds,
-                       "first_seed": first_seed, "device": jax.devices()[0].device_kind}, f,
-                      indent=2)
+                       "first_seed": first_seed, "sweep": sweep,
+                       "device": jax.devices()[0].device_kind}, f, indent=2)
         log.truncate(-1)
     jax.block_until_ready(runner)
     print(f"{config.task}: {num_seeds} seed(s), {config.total_steps:,} env steps each, "
           f"{config.num_envs} envs, buffer {config.buffer_size:,}, batch {config.batch_size}; "
           f"init + prefill {time.perf_counter() - t0:.1f}s; run folder {run_dir}")
 
-    steps_per_chunk = config.iters_per_eval * config.num_envs * num_seeds
+    steps_per_chunk = config.iters_per_eval * config.num_envs * members
+    point_members: dict[str, np.ndarray] = {}  # grid-point label -> its members' indices
+    for m, point in enumerate(points):
+        label = " ".join(f"{k}={v:g}" for k, v in point.items())
+        point_members.setdefault(label, []).append(m)
+    point_members = {k: np.asarray(v) for k, v in point_members.items()}
     stop = config.num_evals if args.stop_after is None else min(
         config.num_evals, start + args.stop_after)
     for i in range(start, stop):
@@ -185,10 +240,13 @@ def main(argv=None) -> dict:
         bar = "#" * int(20 * done) + "." * (20 - int(20 * done))
         ret = metrics["eval_return"]
         print(f"[{bar}] {int(metrics['env_steps'][0]):>9,} steps  "
-              f"{steps_per_chunk / seconds:>9,.0f} steps/s  eval return {ret.mean():+.3f}"
-              f" +- {ret.std():.3f}  sampled {metrics['eval_return_sampled'].mean():+.3f}  "
-              f"train return {metrics['train_return'].mean():+.3f}  "
-              f"alpha {metrics['alpha'].mean():.4f}", flush=True)
+              f"{steps_per_chunk / seconds:>9,.0f} steps/s", flush=True)
+        for label, index in point_members.items():
+            print(f"    {label + ': ' if label else ''}eval return {ret[index].mean():+.3f} +- "
+                  f"{ret[index].std():.3f}  sampled "
+                  f"{metrics['eval_return_sampled'][index].mean():+.3f}  train return "
+                  f"{metrics['train_return'][index].mean():+.3f}  alpha "
+                  f"{metrics['alpha'][index].mean():.4f}", flush=True)
     log.close()
     if stop < config.num_evals:
         print(f"stopped after evaluation {stop} of {config.num_evals}; continue with "
@@ -197,15 +255,21 @@ def main(argv=None) -> dict:
 
     baseline = random_baseline(trainer)
     rows = log.rows()
-    final = [r["eval_return"] for r in rows if r["chunk"] == config.num_evals]
     plot_curve(rows, os.path.join(run_dir, "eval_curve.png"),
-               f"ROCA:{config.obs_mode} {config.task} ({num_seeds} seeds)", baseline)
+               f"ROCA:{config.obs_mode} {config.task} ({num_seeds} seeds)", baseline,
+               swept=list(sweep))
+    final = np.array([r["eval_return"] for r in rows if r["chunk"] == config.num_evals])
     summary = {"task": config.task, "final_eval_return_mean": float(np.mean(final)),
                "final_eval_return_std": float(np.std(final)), "random_policy_return": baseline,
                "run_dir": run_dir}
-    print(f"final evaluation return {summary['final_eval_return_mean']:+.3f} +- "
-          f"{summary['final_eval_return_std']:.3f} over {num_seeds} seed(s); uniform random "
-          f"policy {baseline:+.3f}")
+    if sweep:
+        summary["points"] = {label: {"final_eval_return_mean": float(final[index].mean()),
+                                     "final_eval_return_std": float(final[index].std())}
+                             for label, index in point_members.items()}
+    for label, index in point_members.items():
+        print(f"final evaluation return {label + ': ' if label else ''}"
+              f"{final[index].mean():+.3f} +- {final[index].std():.3f} over {num_seeds} "
+              f"seed(s); uniform random policy {baseline:+.3f}")
     return summary
 
 

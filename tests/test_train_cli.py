@@ -80,7 +80,11 @@ def test_non_finite_losses_stop_the_run_naming_the_loss_and_step(tmp_path, capsy
      (["--set", "batch_size=999", "--set", "prefill_steps=16"],
       "batch_size=999 is larger than prefill_steps=16"),
      (["--set", "gama=0.9"], r"unknown config fields \['gama'\]"),
-     (["--seeds", "0"], "--seeds=0 must be at least 1")],
+     (["--seeds", "0"], "--seeds=0 must be at least 1"),
+     (["--sweep", "batch_size=8,16"], "batch_size fixes shapes or loop lengths"),
+     (["--sweep", "gama=0.9,0.99"], "unknown config field 'gama'"),
+     (["--sweep", "gamma=0.9,fast"], r"values \['fast'\] are not numbers"),
+     (["--sweep", "gamma=0.9,1.5"], r"gamma=1.5 must lie in \(0, 1\]")],
 )
 def test_bad_arguments_give_a_clear_error(args, message, capsys):
     with pytest.raises(SystemExit) as stop:
@@ -88,3 +92,25 @@ def test_bad_arguments_give_a_clear_error(args, message, capsys):
     assert stop.value.code == 2
     import re
     assert re.search(message, capsys.readouterr().err)
+
+
+def test_a_sweep_is_one_program_whose_points_equal_separate_runs(tmp_path):
+    """Two grid points x one seed vmapped together; each point's numbers equal a run of that
+    point alone, and the rows name the point."""
+    swept = run(tmp_path, "sweep", "--seeds", "1", "--seed", "3",
+                "--sweep", "target_entropy_coef=0.2,0.9")
+    run(tmp_path, "alone", "--seeds", "1", "--seed", "3",
+        "--set", "target_entropy_coef=0.9")
+    a, b = rows(tmp_path / "sweep"), rows(tmp_path / "alone")
+    assert [(x["chunk"], x["seed"], x["target_entropy_coef"]) for x in a] == [
+        (c, 3, v) for c in (1, 2, 3) for v in (0.2, 0.9)]
+    assert [x["seed"] for x in b] == [3, 3, 3]
+    for x, y in zip(a[1::2], b, strict=True):
+        for key in ("critic_loss", "actor_loss", "alpha", "eval_return"):
+            assert x[key] == pytest.approx(y[key], rel=1e-5, abs=1e-7), key
+    assert a[4]["alpha"] != pytest.approx(a[5]["alpha"])  # the two targets pull alpha apart
+    assert set(swept["points"]) == {"target_entropy_coef=0.2", "target_entropy_coef=0.9"}
+    saved = json.load(open(tmp_path / "sweep" / "config.json"))
+    assert saved["sweep"] == {"target_entropy_coef": [0.2, 0.9]}
+    assert sorted(os.listdir(tmp_path / "sweep" / "tb")) == [
+        "seed3_target_entropy_coef0.2", "seed3_target_entropy_coef0.9"]
