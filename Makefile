@@ -35,6 +35,7 @@ DEVICE = $$($(PY) -c "import jax; print(jax.devices()[0].platform)")
 bench: $(STAMP)
 	$(PY) -m experiments.bench_envs --out experiments/results/bench_envs_$(DEVICE).json
 	$(PY) -m experiments.bench_updates --loop --out experiments/results/bench_updates_$(DEVICE).json
+	$(PY) -m experiments.bench_reaching --sizes 16 1024 4096 --out experiments/results/bench_reaching_$(DEVICE).json
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

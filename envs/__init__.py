@@ -1,4 +1,4 @@
-"""Pure-JAX environments for ROCA: Shapes2D grid worlds (and, later, Object Reaching).
+"""Pure-JAX environments for ROCA: Shapes2D grid worlds and Object Reaching.
 
 ``env, params = envs.make("Navigation5x5")`` gives a functional environment;
 ``import envs`` also registers every task with gymnasium as ``roca/<Name>-v0``.

@@ -5,6 +5,11 @@ auto-reset, as gymnasium expects); ``gymnasium.make_vec("roca/Navigation5x5-v0",
 gives :class:`GymVectorEnv`, which steps all N environments in one jitted, vmapped call and
 resets finished ones in the same step (``autoreset_mode`` SAME_STEP: the finished episode's
 last observation is in ``info["final_obs"]``).
+
+Discrete tasks (Shapes2D) take integers; continuous ones (Object Reaching) take float arrays
+of the action box's shape. Both adapters check actions on the host and raise ``ValueError``
+for any action outside the space (the functional environments cannot report errors from
+jitted code).
 """
 
 from __future__ import annotations
@@ -17,13 +22,53 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from envs.registry import make
+from envs.spaces import Discrete
 
 
 def _gym_spaces(env, params):
     obs_space = env.observation_space(params)
     single_obs = gymnasium.spaces.Box(0, 255, obs_space.shape, np.uint8)
-    single_act = gymnasium.spaces.Discrete(env.action_space(params).n)
+    act = env.action_space(params)
+    if isinstance(act, Discrete):
+        single_act = gymnasium.spaces.Discrete(act.n)
+    else:
+        single_act = gymnasium.spaces.Box(
+            np.float32(act.low), np.float32(act.high), act.shape, np.float32
+        )
     return single_obs, single_act
+
+
+def _box_text(space) -> str:
+    low, high = float(np.min(space.low)), float(np.max(space.high))
+    return f"an array of shape {space.shape} with values in [{low}, {high}]"
+
+
+def _box_actions(space, actions, shape):
+    """``actions`` as float32 of ``shape`` if every entry is finite and inside ``space``,
+    else ``None``."""
+    try:
+        actions = np.asarray(actions, dtype=np.float32)
+    except (TypeError, ValueError):
+        return None
+    if actions.shape != shape or not np.isfinite(actions).all():
+        return None
+    if (actions < space.low).any() or (actions > space.high).any():
+        return None
+    return actions
+
+
+#: ``(task, overrides) -> (env, params, jitted reset_env, jitted step_env)``: a second
+#: ``gymnasium.make`` of the same task (the env checker makes several) reuses the compiled
+#: functions. The functional environments hold no state, so sharing them is safe.
+_COMPILED: dict[str, tuple] = {}
+
+
+def _compiled(task: str, overrides: dict):
+    key = f"{task}:{sorted(overrides.items())!r}"
+    if key not in _COMPILED:
+        env, params = make(task, **overrides)
+        _COMPILED[key] = (env, params, jax.jit(env.reset_env), jax.jit(env.step_env))
+    return _COMPILED[key]
 
 
 def _seed_to_key(rng: np.random.Generator) -> jax.Array:
@@ -40,10 +85,10 @@ class GymEnv(gymnasium.Env):
             raise ValueError(f"render_mode={render_mode!r} is not one of None, 'rgb_array'")
         self.render_mode = render_mode
         self.task = task
-        self._env, self._params = make(task, **overrides)
+        self._env, self._params, self._reset, self._step = _compiled(task, overrides)
+        self.metadata = dict(type(self).metadata,
+                             render_fps=getattr(self._env, "render_fps", 10))
         self.observation_space, self.action_space = _gym_spaces(self._env, self._params)
-        self._reset = jax.jit(self._env.reset_env)
-        self._step = jax.jit(self._env.step_env)
         self._state = None
         self._obs = None
 
@@ -56,17 +101,27 @@ class GymEnv(gymnasium.Env):
     def step(self, action):
         if self._state is None:
             raise RuntimeError(f"{self.task}: call reset() before step()")
-        if not self.action_space.contains(action):
-            raise ValueError(
-                f"action {action!r} is outside the action space of {self.task}: "
-                f"an integer in [0, {self.action_space.n - 1}] is expected"
-            )
         obs, self._state, reward, terminated, truncated, info = self._step(
-            jax.random.key(0), self._state, jnp.int32(action), self._params
+            jax.random.key(0), self._state, self._check_action(action), self._params
         )
         self._obs = np.asarray(obs)
-        info = {"is_success": bool(info["is_success"])}
+        info = {k: bool(info[k]) for k in ("is_success", "touched_distractor") if k in info}
         return self._obs, float(reward), bool(terminated), bool(truncated), info
+
+    def _check_action(self, action) -> jax.Array:
+        space = self.action_space
+        if isinstance(space, gymnasium.spaces.Discrete):
+            if not space.contains(action):
+                raise ValueError(
+                    f"action {action!r} is outside the action space of {self.task}: "
+                    f"an integer in [0, {space.n - 1}] is expected"
+                )
+            return jnp.int32(action)
+        checked = _box_actions(space, action, space.shape)
+        if checked is None:
+            raise ValueError(f"action {action!r} is outside the action space of {self.task}: "
+                             f"{_box_text(space)} is expected")
+        return jnp.asarray(checked)
 
     def render(self):
         if self.render_mode == "rgb_array":
@@ -120,22 +175,10 @@ class GymVectorEnv(VectorEnv):
         return self._obs, {}
 
     def step(self, actions):
+        actions = self._check_actions(actions)
         if self._state is None:
             raise RuntimeError(f"{self.task}: call reset() before step()")
-        actions = np.asarray(actions)
-        n = self.single_action_space.n
-        if actions.shape != (self.num_envs,) or not np.issubdtype(actions.dtype, np.integer):
-            raise ValueError(
-                f"actions of shape {actions.shape} and dtype {actions.dtype}: expected "
-                f"{self.num_envs} integers in [0, {n - 1}]"
-            )
-        bad = (actions < 0) | (actions >= n)
-        if bad.any():
-            raise ValueError(
-                f"actions {actions[bad].tolist()} (environments {np.flatnonzero(bad).tolist()}) "
-                f"are outside [0, {n - 1}] for {self.task}"
-            )
-        out = self._step(self._key, self._state, jnp.asarray(actions, jnp.int32))
+        out = self._step(self._key, self._state, actions)
         self._key, obs, self._state, reward, terminated, truncated, info = out
         terminated, truncated = np.asarray(terminated), np.asarray(truncated)
         done = terminated | truncated
@@ -153,6 +196,32 @@ class GymVectorEnv(VectorEnv):
                 "_is_success": done,
             }
         return self._obs, np.asarray(reward), terminated, truncated, infos
+
+    def _check_actions(self, actions) -> jax.Array:
+        space = self.single_action_space
+        if isinstance(space, gymnasium.spaces.Discrete):
+            actions = np.asarray(actions)
+            n = space.n
+            if actions.shape != (self.num_envs,) or not np.issubdtype(actions.dtype, np.integer):
+                raise ValueError(
+                    f"actions of shape {actions.shape} and dtype {actions.dtype}: expected "
+                    f"{self.num_envs} integers in [0, {n - 1}]"
+                )
+            bad = (actions < 0) | (actions >= n)
+            if bad.any():
+                raise ValueError(
+                    f"actions {actions[bad].tolist()} (environments "
+                    f"{np.flatnonzero(bad).tolist()}) are outside [0, {n - 1}] for {self.task}"
+                )
+            return jnp.asarray(actions, jnp.int32)
+        shape = (self.num_envs, *space.shape)
+        checked = _box_actions(space, actions, shape)
+        if checked is None:
+            raise ValueError(
+                f"actions {actions!r} are not {self.num_envs} actions of {self.task} "
+                f"(expected shape {shape}), each {_box_text(space)}"
+            )
+        return jnp.asarray(checked)
 
     def render(self):
         return None if self._obs is None else self._obs.copy()

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import json
 import platform
 import statistics
 import sys
@@ -27,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs
+from experiments.common import write_result
 
 AUTHORS_NUMPY_STEPS_PER_S = 3800  # the authors' numpy Shapes2D on one core of the dev CPU
 
@@ -137,11 +137,7 @@ def main(argv=None) -> dict:
         "gymnasium_vector": gym_rows,
         "best_steps_per_s": best,
     }
-    if args.out:
-        with open(args.out, "w") as f:
-            json.dump(result, f, indent=2)
-        print(f"wrote {args.out}")
-    return result
+    return write_result(result, args.out)
 
 
 if __name__ == "__main__":
