@@ -29,6 +29,7 @@ from roca_jax.checkpoint import Checkpointer
 from roca_jax.config import PRESETS, TrainConfig, make_config, stack_configs
 from roca_jax.evaluation import run_episodes, uniform_random_policy
 from roca_jax.run_log import RunLog, plot_curve
+from roca_jax.sharding import describe, initialize_distributed, member_mesh, shard_members
 from roca_jax.trainer import make_train
 
 LOSS_METRICS = ("critic_loss", "actor_loss", "transition_loss", "reward_loss",
@@ -62,6 +63,9 @@ def parse_args(argv=None):
                         help="a grid over numeric config fields (repeatable: the product of "
                         "all), every point with every seed, all in one compiled program, "
                         "e.g. --sweep target_entropy_coef=0.3,0.6")
+    parser.add_argument("--devices", type=int, default=None,
+                        help="spread the vmapped members over this many local devices "
+                        "(default: all visible; lowered to a divisor of the member count)")
     parser.add_argument("--run-dir", default=None)
     parser.add_argument("--resume", action="store_true",
                         help="continue the run in --run-dir from its newest checkpoint")
@@ -145,6 +149,7 @@ def random_baseline(trainer, episodes: int = 100, seed: int = 0) -> float:
 
 def main(argv=None) -> dict:
     args = parse_args(argv)
+    initialize_distributed()
 
     def error(message):
         print(f"error: {message}", file=sys.stderr)
@@ -185,6 +190,12 @@ def main(argv=None) -> dict:
     if sweep:
         print(f"sweep of {len(points) // num_seeds} grid points x {num_seeds} seed(s) = "
               f"{members} members in one program: {sweep}")
+    try:
+        mesh = member_mesh(members, args.devices)
+    except ValueError as err:
+        error(str(err))
+    print(describe(members, mesh))
+    keys, configs = shard_members((keys, configs), mesh)
     init = jax.jit(jax.vmap(trainer.init))
     chunk = jax.jit(jax.vmap(trainer.run_chunk))
     ckpt = Checkpointer(os.path.join(run_dir, "checkpoints"))
@@ -198,7 +209,7 @@ def main(argv=None) -> dict:
         step = ckpt.latest_step()
         if step is None:
             error(f"no checkpoint in {ckpt.directory} to resume from")
-        runner = ckpt.restore(runner, step)
+        runner = shard_members(ckpt.restore(runner, step), mesh)
         start = step
         log.truncate(step)
         print(f"restored checkpoint after evaluation {step} of {config.num_evals}")
