@@ -11,7 +11,7 @@ SEEDS ?= 1
 PRESET ?=
 ARGS ?=
 
-.PHONY: venv train test test-learning bench lint montage clean
+.PHONY: venv train pretrain test test-learning bench lint montage clean
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -23,6 +23,11 @@ venv: $(STAMP)
 
 train: $(STAMP)
 	$(PY) -m roca_jax.train --task $(TASK) --obs $(OBS) --seeds $(SEEDS) $(if $(PRESET),--preset $(PRESET)) $(ARGS)
+
+# SLATE pre-training for TASK: random-policy frames under data/slate/, the run (and the
+# parameters ROCA finds by task name) under checkpoints/slate/<Task>/.
+pretrain: $(STAMP)
+	$(PY) -m roca_jax.pretrain --task $(TASK) $(if $(PRESET),--preset $(PRESET)) $(ARGS)
 
 test: $(STAMP)
 	$(PY) -m pytest -q

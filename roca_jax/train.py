@@ -26,6 +26,7 @@ import numpy as np
 
 import envs
 from roca_jax.checkpoint import Checkpointer
+from roca_jax.cli import default_preset, parse_overrides, parse_value
 from roca_jax.config import PRESETS, TrainConfig, make_config, stack_configs
 from roca_jax.evaluation import run_episodes, uniform_random_policy
 from roca_jax.run_log import RunLog, plot_curve
@@ -34,13 +35,6 @@ from roca_jax.trainer import make_train
 
 LOSS_METRICS = ("critic_loss", "actor_loss", "transition_loss", "reward_loss",
                 "temperature_loss")
-
-
-def _parse_value(text: str):
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError:
-        return text
 
 
 def parse_args(argv=None):
@@ -76,18 +70,10 @@ def parse_args(argv=None):
 
 
 def build_config(args, parser_error) -> TrainConfig:
-    overrides = {}
-    for item in args.set:
-        if "=" not in item:
-            parser_error(f"--set {item!r}: expected FIELD=VALUE")
-        field, value = item.split("=", 1)
-        overrides[field] = _parse_value(value)
+    overrides = parse_overrides(args.set, parser_error)
     if args.steps is not None:
         overrides["total_steps"] = args.steps
-    preset = args.preset
-    if preset is None:
-        preset = "quick" if jax.default_backend() == "cpu" else "paper"
-        print(f"no --preset given: using '{preset}' on {jax.default_backend()}")
+    preset = default_preset(args.preset)
     return make_config(envs.resolve_name(args.task), preset, obs_mode=args.obs, **overrides)
 
 
@@ -106,7 +92,7 @@ def parse_sweep(items: list[str], parser_error) -> dict[str, list]:
             parser_error(f"--sweep {item!r}: {field} fixes shapes or loop lengths, so it "
                          "cannot vary inside one program; sweepable fields: " + ", ".join(
                              n for n, f in fields.items() if f.metadata.get("pytree_node", True)))
-        parsed = [_parse_value(v) for v in values.split(",")]
+        parsed = [parse_value(v) for v in values.split(",")]
         bad = [v for v in parsed if not isinstance(v, int | float) or isinstance(v, bool)]
         if bad:
             parser_error(f"--sweep {item!r}: values {bad} are not numbers")

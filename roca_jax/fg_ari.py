@@ -1,0 +1,89 @@
+"""Foreground adjusted Rand index (FG-ARI) of a segmentation, batched and jittable.
+
+The adjusted Rand index (Hubert and Arabie, 1985) between two labelings of the same points,
+from their contingency table ``n_ij`` (points with true label i and predicted label j), its row
+sums ``a_i`` and column sums ``b_j``, over ``n`` points::
+
+    index    = sum_ij C(n_ij, 2)
+    expected = sum_i C(a_i, 2) * sum_j C(b_j, 2) / C(n, 2)
+    maximum  = (sum_i C(a_i, 2) + sum_j C(b_j, 2)) / 2
+    ARI      = (index - expected) / (maximum - expected)
+
+FG-ARI counts only the foreground points: pixels whose ground-truth id is not ``background``.
+Conventions: when ``maximum == expected`` with at least two foreground pixels (both labelings
+put every pixel in one cluster, or every pixel in its own) the labelings agree and the value
+is 1; with fewer than two foreground pixels no pair exists and the value is NaN
+(:func:`mean_fg_ari` skips those).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+
+def _pairs(x):
+    return x * (x - 1.0) / 2.0
+
+
+def fg_ari(pred: jax.Array, true: jax.Array, num_pred: int, num_true: int,
+           background: int = 0) -> jax.Array:
+    """FG-ARI per image.
+
+    ``pred``: int ``[B, ...]`` predicted labels in ``[0, num_pred)`` (for SLATE, the argmax
+    slot of every pixel); ``true``: int ``[B, ...]`` ground-truth ids in ``[0, num_true)``,
+    same shape, ``background`` marking pixels that are not counted. Returns float32 ``[B]``.
+    """
+    if pred.shape != true.shape:
+        raise ValueError(f"pred shape {pred.shape} and true shape {true.shape} differ")
+    b = pred.shape[0]
+    pred = pred.reshape(b, -1)
+    true = true.reshape(b, -1)
+    fg = (true != background).astype(jnp.float32)
+    pred_1h = jax.nn.one_hot(pred, num_pred, dtype=jnp.float32)  # [B, P, Kp]
+    true_1h = jax.nn.one_hot(true, num_true, dtype=jnp.float32) * fg[..., None]  # [B, P, Kt]
+    table = jnp.einsum("bpi,bpj->bij", true_1h, pred_1h)  # exact small integers in float32
+    rows = jnp.sum(table, axis=2)
+    cols = jnp.sum(table, axis=1)
+    n = jnp.sum(fg, axis=1)
+    index = jnp.sum(_pairs(table), axis=(1, 2))
+    sum_a = jnp.sum(_pairs(rows), axis=1)
+    sum_b = jnp.sum(_pairs(cols), axis=1)
+    expected = sum_a * sum_b / jnp.maximum(_pairs(n), 1.0)
+    maximum = 0.5 * (sum_a + sum_b)
+    denom = maximum - expected
+    safe = jnp.where(denom == 0, 1.0, denom)
+    ari = jnp.where(denom == 0, 1.0, (index - expected) / safe)
+    return jnp.where(n < 2, jnp.nan, ari)
+
+
+def mean_fg_ari(values: jax.Array) -> jax.Array:
+    """Mean over the images that have a value (at least two foreground pixels)."""
+    return jnp.nanmean(values)
+
+
+def majority_slots(labels: jax.Array, ids: jax.Array, num_slots: int, num_ids: int):
+    """Which slot holds each object: per image and object id, the most frequent predicted
+    label over the object's pixels.
+
+    ``labels``, ``ids``: int ``[B, ...]`` (predicted slot per pixel, ground-truth id per pixel)
+    -> ``(slot [B, num_ids] int32, present [B, num_ids] bool)``; id 0 (background) is never
+    present.
+    """
+    b = labels.shape[0]
+    lab = jax.nn.one_hot(labels.reshape(b, -1), num_slots, dtype=jnp.float32)
+    obj = jax.nn.one_hot(ids.reshape(b, -1), num_ids, dtype=jnp.float32)
+    counts = jnp.einsum("bpo,bpk->bok", obj, lab)
+    present = (jnp.sum(counts, axis=-1) > 0) & (jnp.arange(num_ids) > 0)
+    return jnp.argmax(counts, axis=-1).astype(jnp.int32), present
+
+
+def slot_stability(labels_t, ids_t, labels_next, ids_next, num_slots: int, num_ids: int):
+    """Objects that stay on their slot between two frames: ``(kept [B], tracked [B])``, where
+    ``tracked`` counts objects visible in both frames and ``kept`` those of them whose
+    majority slot (:func:`majority_slots`) is the same in both."""
+    slot_t, seen_t = majority_slots(labels_t, ids_t, num_slots, num_ids)
+    slot_n, seen_n = majority_slots(labels_next, ids_next, num_slots, num_ids)
+    both = seen_t & seen_n
+    kept = jnp.sum(both & (slot_t == slot_n), axis=-1)
+    return kept.astype(jnp.float32), jnp.sum(both, axis=-1).astype(jnp.float32)

@@ -1,0 +1,576 @@
+"""``python -m roca_jax.pretrain``: pre-train SLATE on random-policy frames of a task.
+
+    python -m roca_jax.pretrain --task navigation5x5 [--preset paper|quick] [--steps N]
+        [--run-dir D] [--resume] [--set field=value] [--stop-after N]
+
+Data: ``num_frames`` training and ``val_frames`` held-out frames of the uniform random policy
+(independent environments), collected once into ``--data-root`` (default ``data/slate``) and
+reused (:mod:`roca_jax.slate_data`).
+
+The run folder (``--run-dir``, default ``checkpoints/slate/<Task>``) receives ``config.json``,
+``metrics.jsonl`` (``"kind": "train"`` rows every ``log_every`` steps, ``"val"`` rows every
+``eval_every`` steps: dVAE reconstruction MSE, token cross-entropy, FG-ARI and slot
+stability under slot pre-initialisation on the held-out frames, see :func:`evaluate`), orbax
+checkpoints of the whole training state under ``checkpoints/`` (every ``checkpoint_every``
+steps, the newest two), the newest parameters alone under ``params/`` (what the encoder
+loads), and at the end ``summary.json`` and ``curves.png``. ``--resume``
+continues from the newest checkpoint with the run's saved config and gives the numbers of a
+run that was never interrupted. :func:`find_checkpoint` finds a run folder by task name
+(``pretrained/slate/<Task>`` first, then ``checkpoints/slate/<Task>``).
+
+Batches: epoch ``e`` visits the training frames in a permutation seeded by ``(seed, e)``; step
+``s`` takes the ``s``-th slice of ``batch_size`` frames of it, so batches and random keys
+(``fold_in(key(seed), s)``) depend only on the step number.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import shutil
+import sys
+import time
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+import envs
+from roca_jax.checkpoint import Checkpointer
+from roca_jax.cli import default_preset, parse_overrides
+from roca_jax.fg_ari import fg_ari, slot_stability
+from roca_jax.slate import (
+    PRESETS,
+    Slate,
+    SlateConfig,
+    attention_labels,
+    init_params,
+    make_model,
+    make_slate_config,
+    preprocess,
+)
+from roca_jax.slate_data import DataError, FrameData, load_or_collect
+from roca_jax.slate_losses import (
+    global_inf_norm,
+    gumbel_temperature,
+    learning_rates,
+    make_optimizer,
+    slate_loss,
+)
+
+CHECKPOINT_ROOT = os.path.join("checkpoints", "slate")
+PRETRAINED_ROOT = os.path.join("pretrained", "slate")
+REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+#: What a run writes into its folder (and ``--overwrite`` removes).
+RUN_FILES = ("config.json", "metrics.jsonl", "checkpoints", "params", "summary.json",
+             "curves.png")
+
+
+@struct.dataclass
+class PretrainState:
+    params: Any
+    opt_state: Any
+    step: jax.Array  # int32 (), optimizer steps taken
+
+
+# ------------------------------------------------------------------ locating checkpoints
+def default_run_dir(task: str) -> str:
+    return os.path.join(CHECKPOINT_ROOT, envs.resolve_name(task))
+
+
+def _has_params(run_dir: str) -> bool:
+    params = os.path.join(run_dir, "params")
+    return (os.path.isfile(os.path.join(run_dir, "config.json")) and os.path.isdir(params)
+            and any(name.isdigit() for name in os.listdir(params)))
+
+
+def checkpoint_candidates(task: str) -> list[str]:
+    """Where :func:`find_checkpoint` looks, in order."""
+    name = envs.resolve_name(task)
+    places = []
+    for base in (os.getcwd(), REPO_ROOT):
+        for root in (PRETRAINED_ROOT, CHECKPOINT_ROOT):
+            path = os.path.abspath(os.path.join(base, root, name))
+            if path not in places:
+                places.append(path)
+    return places
+
+
+def find_checkpoint(task: str) -> str:
+    """The run folder of the pre-trained SLATE for ``task``: the committed one under
+    ``pretrained/slate/<Task>`` if present, else ``checkpoints/slate/<Task>`` (relative to the
+    current directory, then to the repository). Raises ``FileNotFoundError`` listing every
+    place it looked."""
+    places = checkpoint_candidates(task)
+    for path in places:
+        if _has_params(path):
+            return path
+    raise FileNotFoundError(
+        f"no pre-trained SLATE checkpoint for task {envs.resolve_name(task)!r}; looked for "
+        f"config.json and params/ in: {', '.join(places)}. Pre-train one with "
+        f"`make pretrain TASK={task}`"
+    )
+
+
+def load_params(run_dir: str) -> tuple[SlateConfig, Any]:
+    """``(config, params)`` of a run folder's newest saved parameters."""
+    config_path = os.path.join(run_dir, "config.json")
+    if not os.path.isfile(config_path):
+        raise FileNotFoundError(f"{run_dir} is not a SLATE run folder (no config.json)")
+    with open(config_path) as f:
+        config = SlateConfig.from_json(json.dumps(json.load(f)["config"])).validate()
+    params_dir = os.path.join(run_dir, "params")
+    if not os.path.isdir(params_dir):
+        raise FileNotFoundError(f"{run_dir} has no saved parameters (no params/ folder)")
+    like = jax.eval_shape(lambda k: init_params(config, k), jax.random.key(0))
+    return config, Checkpointer(params_dir, keep=1).restore(like)
+
+
+# ------------------------------------------------------------------------- training
+def val_envs(config: SlateConfig) -> int:
+    """Environments for the held-out frames: at most ``val_frames / 8``, so that each one
+    contributes at least 8 consecutive frames (the slot pre-initialisation metric needs
+    pairs of consecutive frames)."""
+    return max(1, min(config.collect_envs, config.val_frames // 8))
+
+
+def epoch_permutation(seed: int, epoch: int, count: int) -> np.ndarray:
+    return np.random.default_rng([seed, epoch]).permutation(count)
+
+
+def batch_indices(config: SlateConfig, start: int, num_steps: int, count: int) -> np.ndarray:
+    """Training-frame indices ``[num_steps, batch_size]`` of steps ``start ..``; each epoch
+    a fresh permutation, the last partial batch of an epoch dropped."""
+    per_epoch = count // config.batch_size
+    if per_epoch < 1:
+        raise ValueError(f"batch_size={config.batch_size} exceeds the {count} training frames")
+    out, cache = [], {}
+    for step in range(start, start + num_steps):
+        epoch, i = divmod(step, per_epoch)
+        if epoch not in cache:
+            cache = {epoch: epoch_permutation(config.seed, epoch, count)}
+        out.append(cache[epoch][i * config.batch_size:(i + 1) * config.batch_size])
+    return np.stack(out)
+
+
+@dataclasses.dataclass(frozen=True)
+class Pretrainer:
+    """Compiled pieces of one configuration: ``init``, ``train_chunk`` and ``eval_batch``."""
+
+    config: SlateConfig
+
+    def init(self) -> PretrainState:
+        c = self.config
+        params = jax.jit(init_params, static_argnums=0)(c, jax.random.key(c.seed))
+        opt_state = jax.jit(make_optimizer(c).init)(params)
+        return PretrainState(params, opt_state, jnp.zeros((), jnp.int32))
+
+    def step(self, state: PretrainState, frames):
+        c = self.config
+        key = jax.random.fold_in(jax.random.key(c.seed), state.step)
+        (_, metrics), grads = jax.value_and_grad(slate_loss, has_aux=True)(
+            state.params, {"frames": frames}, key, c, state.step)
+        updates, opt_state = make_optimizer(c).update(grads, state.opt_state, state.params)
+        params = jax.tree.map(lambda p, u: p + u, state.params, updates)
+        metrics = {**metrics, "grad_inf_norm": global_inf_norm(grads),
+                   **learning_rates(state.step, c)}
+        return PretrainState(params, opt_state, state.step + 1), metrics
+
+    def train_chunk(self, state: PretrainState, frames) -> tuple[PretrainState, dict]:
+        """``(state, frames [S, B, H, W, 3]) -> (state, metrics [S])``: S steps.
+
+        On accelerators the S steps run in one compiled ``lax.scan``. On the CPU each step is
+        its own compiled call: XLA:CPU runs convolutions inside a loop body about 15x slower
+        than at the top level of a program (measured on the tiny test model)."""
+        if jax.default_backend() != "cpu":
+            return _compiled_chunk(self)(state, frames)
+        step, out = _compiled_step(self), []
+        for i in range(frames.shape[0]):
+            state, metrics = step(state, frames[i])
+            out.append(metrics)
+        return state, jax.tree.map(lambda *xs: jnp.stack(xs), *out)
+
+    @property
+    def eval_batch(self):
+        return _compiled_eval(self)
+
+
+_CHUNKS: dict = {}
+
+
+def _compiled_step(trainer: Pretrainer):
+    fn = _CHUNKS.get(("step", trainer.config))
+    if fn is None:
+        fn = _CHUNKS[("step", trainer.config)] = jax.jit(trainer.step)
+    return fn
+
+
+def _compiled_chunk(trainer: Pretrainer):
+    fn = _CHUNKS.get(("chunk", trainer.config))
+    if fn is None:
+        # Donating the state saves a copy of params and optimizer state on accelerators; the
+        # CPU backend cannot reuse donated buffers.
+        donate = () if jax.default_backend() == "cpu" else (0,)
+        fn = jax.jit(lambda state, frames: jax.lax.scan(trainer.step, state, frames),
+                     donate_argnums=donate)
+        _CHUNKS[("chunk", trainer.config)] = fn
+    return fn
+
+
+def _eval_fn(config: SlateConfig, num_ids: int):
+    """Per-pair validation metrics of a batch of consecutive frames ``(t, t + 1)``, each
+    ``[B]``: on frame t ``dvae_mse``, ``cross_entropy``, ``cross_entropy_other_slots`` (the
+    decoder given the slots of another frame of the batch: the gap to ``cross_entropy`` is
+    what the slots tell the decoder) and ``fg_ari`` (no dropout, the Gumbel temperature of
+    ``step``, fixed keys); and for slot pre-initialisation ``tracked`` (objects
+    visible in both frames), ``kept`` (of those, objects whose majority slot at t + 1, with
+    slot attention started from the slots of t, is their slot at t) and ``kept_random`` (the
+    same with a fresh random initialisation at t + 1, the chance baseline)."""
+    model = make_model(config)
+    r, k = config.resolution, config.num_slots
+
+    def labels_of(attention, shape):
+        return attention_labels(attention.reshape(-1, k, r, r), shape[1], shape[2])
+
+    def fn(params, frames, masks, next_frames, next_masks, step):
+        images = preprocess(frames, r)
+        key = jax.random.fold_in(jax.random.key(config.seed), 2**30)
+        k_gumbel, k_slots, k_next = jax.random.split(key, 3)
+        out = model.apply(params, images, gumbel_temperature(step, config), False,
+                          rngs={"gumbel": k_gumbel, "slots": k_slots})
+        mse = jnp.sum(jnp.square(images - out["recon"]), axis=(1, 2, 3))
+        tokens = out["tokens"]
+
+        def token_ce(logits):
+            log_probs = jax.nn.log_softmax(logits, axis=-1)
+            return -jnp.sum(jnp.take_along_axis(log_probs, tokens[..., None], -1), (1, 2))
+
+        ce = token_ce(out["logits"])
+        # The decoder reading another frame's slots: how much the slots tell it.
+        other = jnp.roll(out["slots"], 1, axis=0)
+        ce_other = token_ce(model.apply(
+            params, tokens, other,
+            method=lambda m, t, z: m.decoder(t, m.slot_proj(z), deterministic=True)))
+        masks, next_masks = masks.astype(jnp.int32), next_masks.astype(jnp.int32)
+        labels = labels_of(out["attention"], masks.shape)
+        ari = fg_ari(labels, masks, k, num_ids)
+        next_images = preprocess(next_frames, r)
+        _, pre = model.apply(params, next_images, out["slots"], method=Slate.encode)
+        _, fresh = model.apply(params, next_images, None, method=Slate.encode,
+                               rngs={"slots": k_next})
+        kept, tracked = slot_stability(labels, masks, labels_of(pre, masks.shape), next_masks,
+                                       k, num_ids)
+        kept_random, _ = slot_stability(labels, masks, labels_of(fresh, masks.shape),
+                                        next_masks, k, num_ids)
+        return {"dvae_mse": mse, "cross_entropy": ce, "cross_entropy_other_slots": ce_other,
+                "fg_ari": ari, "kept": kept,
+                "kept_random": kept_random, "tracked": tracked}
+
+    return jax.jit(fn)
+
+
+def _compiled_eval(trainer: Pretrainer):
+    def get(num_ids):
+        key = ("eval", trainer.config, num_ids)
+        if key not in _CHUNKS:
+            _CHUNKS[key] = _eval_fn(trainer.config, num_ids)
+        return _CHUNKS[key]
+
+    return get
+
+
+def evaluate(trainer: Pretrainer, params, data: FrameData, step: int) -> dict[str, float]:
+    """Held-out metrics over every frame that has a next frame in the same episode (batches
+    of ``eval_batch``, the last one padded): means of ``dvae_mse``, ``cross_entropy``,
+    ``cross_entropy_other_slots``, ``fg_ari``; ``slot_stability`` and
+    ``slot_stability_random`` (objects kept on their slot from t to t + 1 with and without slot
+    pre-initialisation, over objects seen in both)."""
+    c = trainer.config
+    if data.masks is None:
+        raise DataError(f"the validation frames of {c.task} have no object-id masks")
+    pairs = data.consecutive_pairs()
+    if len(pairs) == 0:
+        raise DataError(f"the {len(data)} validation frames of {c.task} hold no consecutive "
+                        f"pair (collected with {data.num_envs} environments)")
+    masks = np.asarray(data.masks)
+    num_ids = int(masks.max()) + 1
+    fn = trainer.eval_batch(max(num_ids, 2))
+    parts: dict[str, list] = {}
+    n, e = len(pairs), data.num_envs
+    for start in range(0, n, c.eval_batch):
+        idx = pairs[np.arange(start, start + c.eval_batch) % n]
+        out = fn(params, np.asarray(data.frames[idx]), masks[idx],
+                 np.asarray(data.frames[idx + e]), masks[idx + e], jnp.int32(step))
+        real = min(c.eval_batch, n - start)
+        for name, value in out.items():
+            parts.setdefault(name, []).append(np.asarray(value)[:real])
+    v = {name: np.concatenate(p) for name, p in parts.items()}
+    tracked = max(float(v["tracked"].sum()), 1.0)
+    return {"dvae_mse": float(v["dvae_mse"].mean()),
+            "cross_entropy": float(v["cross_entropy"].mean()),
+            "cross_entropy_other_slots": float(v["cross_entropy_other_slots"].mean()),
+            "fg_ari": float(np.nanmean(v["fg_ari"])),
+            "slot_stability": float(v["kept"].sum()) / tracked,
+            "slot_stability_random": float(v["kept_random"].sum()) / tracked}
+
+
+# ---------------------------------------------------------------------------- logging
+def _rows(path: str) -> list[dict]:
+    if not os.path.exists(path):
+        return []
+    with open(path) as f:
+        return [json.loads(line) for line in f if line.strip()]
+
+
+def _append(path: str, row: dict) -> None:
+    with open(path, "a") as f:
+        f.write(json.dumps(row) + "\n")
+
+
+def plot_curves(rows: list[dict], path: str, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    train = [r for r in rows if r["kind"] == "train"]
+    val = [r for r in rows if r["kind"] == "val"]
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+    for ax, name, label in ((axes[0], "dvae_mse", "dVAE reconstruction MSE"),
+                            (axes[1], "cross_entropy", "token cross-entropy")):
+        ax.plot([r["step"] for r in train], [r[name] for r in train], label="train")
+        ax.plot([r["step"] for r in val], [r[name] for r in val], "o-", label="held-out")
+        if name == "cross_entropy" and all("cross_entropy_other_slots" in r for r in val):
+            ax.plot([r["step"] for r in val], [r["cross_entropy_other_slots"] for r in val],
+                    "o--", label="held-out, another frame's slots")
+        ax.set_yscale("log")
+        ax.set_title(label)
+        ax.set_xlabel("step")
+        ax.legend()
+    steps = [r["step"] for r in val]
+    axes[2].plot(steps, [r["fg_ari"] for r in val], "o-", label="FG-ARI")
+    axes[2].plot(steps, [r["slot_stability"] for r in val], "s-",
+                 label="objects kept on their slot, t -> t+1 (pre-initialised)")
+    axes[2].plot(steps, [r["slot_stability_random"] for r in val], "s--",
+                 label="same, random slot init")
+    axes[2].set_ylim(0, 1.02)
+    axes[2].set_title("held-out slot quality")
+    axes[2].set_xlabel("step")
+    axes[2].legend(fontsize=7)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def _bar(done: float, width: int = 20) -> str:
+    filled = int(width * min(max(done, 0.0), 1.0))
+    return "#" * filled + "." * (width - filled)
+
+
+def _duration(seconds: float) -> str:
+    seconds = int(max(seconds, 0))
+    h, rem = divmod(seconds, 3600)
+    return f"{h}h{rem // 60:02d}m" if h else f"{rem // 60}m{rem % 60:02d}s"
+
+
+# ------------------------------------------------------------------------------- CLI
+def parse_args(argv=None):
+    parser = argparse.ArgumentParser(prog="python -m roca_jax.pretrain", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--task", default="navigation5x5",
+                        help="task name, case and '_' ignored: "
+                        + ", ".join(envs.registered_names()))
+    parser.add_argument("--preset", default=None,
+                        help=f"{' or '.join(PRESETS)} (default: quick on a CPU, paper on an "
+                        "accelerator)")
+    parser.add_argument("--steps", type=int, default=None,
+                        help="training steps (default: the preset's; paper: 100 epochs)")
+    parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                        help="override a SlateConfig field (repeatable), e.g. --set batch_size=64")
+    parser.add_argument("--run-dir", default=None,
+                        help="run folder (default checkpoints/slate/<Task>)")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue the run in the run folder from its newest checkpoint")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="start afresh in a run folder that already holds a run")
+    parser.add_argument("--stop-after", type=int, default=None, metavar="N",
+                        help="stop after about N steps in this invocation (rounded up to a "
+                        "multiple of steps_per_call; checkpointed, continue with --resume)")
+    parser.add_argument("--data-root", default=os.path.join("data", "slate"),
+                        help="where random-policy frames are stored and reused")
+    parser.add_argument("--recollect-data", action="store_true",
+                        help="collect the frames again even if stored ones exist")
+    return parser.parse_args(argv)
+
+
+def _build_config(args, error) -> tuple[SlateConfig, str]:
+    overrides = parse_overrides(args.set, error)
+    if args.steps is not None:
+        overrides["steps"] = args.steps
+    preset = default_preset(args.preset)
+    return make_slate_config(args.task, preset, **overrides), preset
+
+
+def main(argv=None) -> dict:
+    args = parse_args(argv)
+
+    def error(message):
+        print(f"error: {message}", file=sys.stderr)
+        raise SystemExit(2)
+
+    try:
+        if args.resume:
+            run_dir = args.run_dir or default_run_dir(args.task)
+            config_path = os.path.join(run_dir, "config.json")
+            if not os.path.isfile(config_path):
+                error(f"--resume needs a run folder holding config.json; {run_dir!r} has none")
+            with open(config_path) as f:
+                saved = json.load(f)
+            config = SlateConfig.from_json(json.dumps(saved["config"])).validate()
+            preset = saved.get("preset", "?")
+            print(f"resuming {run_dir} with its saved config")
+        else:
+            config, preset = _build_config(args, error)
+            run_dir = args.run_dir or default_run_dir(config.task)
+            if os.path.exists(os.path.join(run_dir, "config.json")):
+                if not args.overwrite:
+                    error(f"{run_dir} already holds a run; pass --resume to continue it, "
+                          "--overwrite to start afresh, or --run-dir for another folder")
+                for name in RUN_FILES:  # only what a run writes, nothing else in the folder
+                    path = os.path.join(run_dir, name)
+                    if os.path.isdir(path):
+                        shutil.rmtree(path)
+                    elif os.path.exists(path):
+                        os.remove(path)
+        train_data = load_or_collect(config.task, config.num_frames, config.seed, "train",
+                                     args.data_root, config.collect_envs, args.recollect_data)
+        val_data = load_or_collect(config.task, config.val_frames, config.seed, "val",
+                                   args.data_root, val_envs(config), args.recollect_data)
+    except (ValueError, FileNotFoundError, json.JSONDecodeError) as err:
+        error(str(err))
+    if val_data.masks is None:
+        error(f"{config.task} gives no object-id masks (no object_id_mask method), so the "
+              "held-out FG-ARI cannot be computed")
+    if config.batch_size > len(train_data):
+        error(f"batch_size={config.batch_size} exceeds num_frames={len(train_data)}")
+
+    os.makedirs(run_dir, exist_ok=True)
+    metrics_path = os.path.join(run_dir, "metrics.jsonl")
+    trainer = Pretrainer(config)
+    ckpt = Checkpointer(os.path.join(run_dir, "checkpoints"))
+    params_ckpt = Checkpointer(os.path.join(run_dir, "params"), keep=1)
+    t0 = time.perf_counter()
+    state = trainer.init()
+    if args.resume:
+        step = ckpt.latest_step()
+        if step is None:
+            error(f"no checkpoint in {ckpt.directory} to resume from")
+        try:
+            state = ckpt.restore(state, step)
+        except ValueError as err:
+            error(str(err))
+        rows = [r for r in _rows(metrics_path) if r["step"] <= step]
+        with open(metrics_path, "w") as f:
+            f.writelines(json.dumps(r) + "\n" for r in rows)
+        print(f"restored checkpoint at step {step:,} of {config.total_steps:,}")
+    else:
+        with open(os.path.join(run_dir, "config.json"), "w") as f:
+            json.dump({"config": json.loads(config.to_json()), "preset": preset,
+                       "device": jax.devices()[0].device_kind,
+                       "data": {"train": train_data.meta["count"],
+                                "val": val_data.meta["count"], "root": args.data_root}},
+                      f, indent=2)
+        open(metrics_path, "w").close()
+
+    start = int(state.step)
+    total = config.total_steps
+    stop = total
+    if args.stop_after is not None:
+        spc = config.steps_per_call
+        stop = min(total, -(-(start + max(args.stop_after, 1)) // spc) * spc)
+    print(f"{config.task}: SLATE ({preset}) {config.num_slots} slots x {config.slot_size}, "
+          f"resolution {config.resolution}, vocab {config.vocab_size}; {len(train_data):,} "
+          f"training / {len(val_data):,} held-out frames; {total:,} steps of batch "
+          f"{config.batch_size}; run folder {run_dir}", flush=True)
+
+    def next_boundary(step):
+        nxt = [stop]
+        for every in (config.steps_per_call, config.log_every, config.eval_every,
+                       config.checkpoint_every):
+            nxt.append((step // every + 1) * every)
+        return min(nxt)
+
+    window: list[dict] = []
+    t_window, steps_window = time.perf_counter(), 0
+    t_train, steps_done = time.perf_counter(), 0
+    last_val: dict = {}
+    step = start
+    while step < stop:
+        n = next_boundary(step) - step
+        idx = batch_indices(config, step, n, len(train_data))
+        frames = np.asarray(train_data.frames[idx.reshape(-1)])
+        frames = frames.reshape(n, config.batch_size, *frames.shape[1:])
+        state, metrics = trainer.train_chunk(state, frames)
+        metrics = jax.tree.map(np.asarray, metrics)
+        step += n
+        steps_window += n
+        steps_done += n
+        window.append({k: v for k, v in metrics.items()})
+        if not np.all(np.isfinite(metrics["loss"])):
+            print(f"error: non-finite loss at step {step:,}; the last good checkpoint is "
+                  f"number {ckpt.latest_step()} in {ckpt.directory}", file=sys.stderr)
+            raise SystemExit(1)
+        if step % config.log_every == 0 or step == stop:
+            seconds = time.perf_counter() - t_window
+            row = {k: float(np.mean(np.concatenate([w[k] for w in window])))
+                   for k in window[0]}
+            row.update(kind="train", step=step, steps_per_s=steps_window / max(seconds, 1e-9))
+            _append(metrics_path, row)
+            eta = (total - step) / max(row["steps_per_s"], 1e-9)
+            print(f"[{_bar(step / total)}] step {step:>8,}/{total:,}  loss {row['loss']:9.3f}"
+                  f"  mse {row['dvae_mse']:8.3f}  ce {row['cross_entropy']:8.3f}  tau "
+                  f"{row['tau']:.3f}  {row['steps_per_s']:6.2f} steps/s  ETA {_duration(eta)}",
+                  flush=True)
+            window, t_window, steps_window = [], time.perf_counter(), 0
+        if step % config.eval_every == 0 or step == total:
+            t_eval = time.perf_counter()
+            last_val = evaluate(trainer, state.params, val_data, step)
+            _append(metrics_path, {"kind": "val", "step": step, **last_val})
+            print(f"    held-out at step {step:,}: FG-ARI {last_val['fg_ari']:.4f}  mse "
+                  f"{last_val['dvae_mse']:.3f}  ce {last_val['cross_entropy']:.3f} (other "
+                  f"frame's slots {last_val['cross_entropy_other_slots']:.3f})  slots kept "
+                  f"{last_val['slot_stability']:.3f} (random init "
+                  f"{last_val['slot_stability_random']:.3f})  "
+                  f"({time.perf_counter() - t_eval:.1f}s)", flush=True)
+            t_window += time.perf_counter() - t_eval
+        if step % config.checkpoint_every == 0 or step == stop:
+            ckpt.save(step, state)
+            params_ckpt.save(step, state.params)
+    train_seconds = time.perf_counter() - t_train
+    summary = {"task": config.task, "preset": preset, "run_dir": run_dir, "step": step,
+               "total_steps": total, "device": jax.devices()[0].device_kind,
+               "steps_per_s": steps_done / max(train_seconds, 1e-9),
+               "wall_s": time.perf_counter() - t0, **{f"val_{k}": v for k, v in last_val.items()}}
+    if step < total:
+        print(f"stopped at step {step:,} of {total:,}; continue with --resume --run-dir "
+              f"{run_dir}")
+        return {**summary, "stopped_at": step}
+    rows = _rows(metrics_path)
+    with open(os.path.join(run_dir, "summary.json"), "w") as f:
+        json.dump(summary, f, indent=2)
+    plot_curves(rows, os.path.join(run_dir, "curves.png"),
+                f"SLATE {config.task} ({preset})")
+    print(f"done: held-out FG-ARI {last_val.get('fg_ari', math.nan):.4f} after {step:,} steps;"
+          f" {summary['steps_per_s']:.2f} steps/s; parameters in "
+          f"{os.path.join(run_dir, 'params')}")
+    return summary
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,181 @@
+"""The SLATE pre-training command line at tiny sizes: run folder, resume equals an
+uninterrupted run, finding checkpoints by task name, the encoder interface, and errors."""
+
+import json
+import os
+
+import jax
+import numpy as np
+import pytest
+import slate_support
+
+from roca_jax.pretrain import (
+    batch_indices,
+    checkpoint_candidates,
+    find_checkpoint,
+    load_params,
+    main,
+)
+from roca_jax.slate import SlateEncoder, make_slate_config
+
+
+def run(tmp, name, *extra):
+    return main([*slate_support.cli_args(), "--run-dir", str(tmp / name), "--data-root",
+                 str(tmp / "data"), *extra])
+
+
+def rows(path):
+    with open(path / "metrics.jsonl") as f:
+        return [json.loads(line) for line in f]
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("slate-runs")
+    full = run(tmp, "full")
+    first = run(tmp, "split", "--stop-after", "4")
+    resumed = main(["--resume", "--run-dir", str(tmp / "split"), "--data-root",
+                    str(tmp / "data")])
+    return tmp, full, first, resumed
+
+
+def test_the_config_is_the_shared_tiny_one():
+    assert make_slate_config(slate_support.TASK, "quick", **slate_support.TINY) == (
+        slate_support.config())
+
+
+def test_a_run_leaves_config_metrics_checkpoints_params_and_curves(runs):
+    tmp, full, _, _ = runs
+    path = tmp / "full"
+    assert sorted(os.listdir(path)) == ["checkpoints", "config.json", "curves.png",
+                                        "metrics.jsonl", "params", "summary.json"]
+    saved = json.load(open(path / "config.json"))
+    assert saved["config"]["task"] == "Navigation3x3" and saved["preset"] == "quick"
+    assert saved["data"]["train"] == 256 and saved["data"]["val"] == 64
+    r = rows(path)
+    assert [(x["kind"], x["step"]) for x in r] == [("train", 4), ("val", 4), ("train", 8),
+                                                  ("val", 8)]
+    for x in r:
+        if x["kind"] == "val":
+            assert -1.0 <= x["fg_ari"] <= 1.0 and 0.0 <= x["slot_stability"] <= 1.0
+            assert x["dvae_mse"] > 0 and x["cross_entropy"] > 0
+            assert x["cross_entropy_other_slots"] > 0
+            assert 0.0 <= x["slot_stability_random"] <= 1.0
+        else:
+            assert x["steps_per_s"] > 0 and np.isfinite(x["loss"])
+    assert sorted(os.listdir(path / "checkpoints")) == ["4", "8"]
+    assert full["step"] == 8 and full["val_fg_ari"] == r[-1]["fg_ari"]
+    summary = json.load(open(path / "summary.json"))
+    assert summary["total_steps"] == 8 and summary["steps_per_s"] > 0
+    # The data were collected once into the data root and reused by the later runs.
+    assert sorted(os.listdir(tmp / "data" / "Navigation3x3")) == ["train-n256-s0",
+                                                                  "val-n64-s0"]
+
+
+def test_resume_continues_with_the_same_numbers(runs):
+    tmp, full, first, resumed = runs
+    assert first["stopped_at"] == 4 and "stopped_at" not in resumed
+    assert rows(tmp / "split") == [
+        {**x, "steps_per_s": y["steps_per_s"]} if x["kind"] == "train" else x
+        for x, y in zip(rows(tmp / "full"), rows(tmp / "split"), strict=True)]
+    _, a = load_params(str(tmp / "full"))
+    _, b = load_params(str(tmp / "split"))
+    jax.tree.map(np.testing.assert_array_equal, a, b)
+
+
+def test_batches_are_epoch_permutations_fixed_by_the_step():
+    config = slate_support.config()  # batch 8
+    idx = batch_indices(config, 0, 32, 256)  # 32 steps = one epoch of 256 frames
+    assert idx.shape == (32, 8)
+    assert sorted(idx.reshape(-1).tolist()) == list(range(256))
+    np.testing.assert_array_equal(batch_indices(config, 5, 3, 256), idx[5:8])
+    nxt = batch_indices(config, 32, 32, 256)
+    assert sorted(nxt.reshape(-1).tolist()) == list(range(256))
+    assert not np.array_equal(nxt, idx)
+    with pytest.raises(ValueError, match="batch_size=8 exceeds the 4 training frames"):
+        batch_indices(config, 0, 1, 4)
+
+
+def test_find_checkpoint_by_task_name(runs, tmp_path, monkeypatch):
+    tmp = runs[0]
+    monkeypatch.chdir(tmp_path)
+    # Keep a real checkpoint of the repository out of this test.
+    monkeypatch.setattr("roca_jax.pretrain.REPO_ROOT", str(tmp_path / "repo"))
+    with pytest.raises(FileNotFoundError) as err:
+        find_checkpoint("navigation3x3")
+    message = str(err.value)
+    places = checkpoint_candidates("navigation3x3")
+    assert len(places) == 4 and all(place in message for place in places)
+    assert os.path.join(str(tmp_path), "pretrained", "slate", "Navigation3x3") in message
+    target = tmp_path / "checkpoints" / "slate" / "Navigation3x3"
+    target.parent.mkdir(parents=True)
+    os.symlink(tmp / "full", target)
+    assert find_checkpoint("NAVIGATION_3x3") == str(target)
+    # A committed checkpoint under pretrained/ wins over a local training run.
+    committed = tmp_path / "pretrained" / "slate" / "Navigation3x3"
+    committed.parent.mkdir(parents=True)
+    os.symlink(tmp / "split", committed)
+    assert find_checkpoint("navigation3x3") == str(committed)
+    with pytest.raises(ValueError, match="unknown task 'navigation4x4'"):
+        find_checkpoint("navigation4x4")
+
+
+def test_the_encoder_loads_from_a_run_folder(runs):
+    tmp = runs[0]
+    encoder = SlateEncoder.from_run_dir(str(tmp / "full"))
+    assert (encoder.num_slots, encoder.slot_dim) == (3, 8)
+    assert encoder.config == slate_support.config()
+    frames = slate_support.rollout()["frames"][:6]  # the shapes test_slate_modules compiles
+    slots = encoder(frames, jax.random.key(0))
+    assert slots.shape == (6, 3, 8)
+    again, maps = encoder.with_attention(frames, jax.random.key(0), slots)
+    assert again.shape == (6, 3, 8) and maps.shape == (6, 3, 16, 16)
+
+
+def _fails(capsys, argv, message):
+    with pytest.raises(SystemExit) as err:
+        main(argv)
+    assert err.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+def test_bad_arguments_exit_2_with_a_clear_message(runs, capsys, tmp_path):
+    tmp = runs[0]
+    data = ["--data-root", str(tmp / "data")]
+    _fails(capsys, ["--task", "mars", *data], "unknown task 'mars'; known tasks:")
+    _fails(capsys, ["--task", "navigation3x3", "--preset", "huge", *data],
+           "unknown preset 'huge'; known presets: paper, quick")
+    _fails(capsys, ["--task", "navigation3x3", "--set", "slotz=3", *data],
+           "unknown SLATE config fields ['slotz']")
+    _fails(capsys, ["--task", "navigation3x3", "--set", "resolution=30", *data],
+           "resolution=30 must be a multiple of 4")
+    _fails(capsys, ["--task", "navigation3x3", "--set", "oops", *data],
+           "--set 'oops': expected FIELD=VALUE")
+    _fails(capsys, ["--resume", "--run-dir", str(tmp_path / "none"), *data],
+           "--resume needs a run folder holding config.json")
+    _fails(capsys, [*slate_support.cli_args(), "--run-dir", str(tmp / "full"), *data],
+           "already holds a run; pass --resume to continue it")
+
+
+def test_a_corrupt_checkpoint_exits_2(runs, capsys, tmp_path):
+    tmp = runs[0]
+    broken = tmp_path / "broken"
+    os.makedirs(broken)
+    for name in ("config.json", "metrics.jsonl"):
+        (broken / name).write_bytes((tmp / "full" / name).read_bytes())
+    step_dir = broken / "checkpoints" / "8"
+    os.makedirs(step_dir)
+    (step_dir / "garbage").write_text("not a checkpoint")
+    _fails(capsys, ["--resume", "--run-dir", str(broken), "--data-root", str(tmp / "data")],
+           "cannot be read")
+
+
+def test_attention_map_figure_from_a_checkpoint(runs, tmp_path):
+    from experiments.slate_attention_maps import main as figure
+
+    tmp = runs[0]
+    out = tmp_path / "maps.png"
+    result = figure(["--run-dir", str(tmp / "full"), "--frames", "2", "--data-root",
+                     str(tmp / "data"), "--out", str(out)])
+    assert out.stat().st_size > 1000 and result["slots"] == (2, 3, 8)
+    assert all(-1.0 <= s <= 1.0 for s in result["fg_ari"])
