@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import datetime
 import platform
-import statistics
 import sys
 import time
 
@@ -26,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs
-from experiments.common import write_result
+from experiments.common import time_call, write_result
 
 AUTHORS_NUMPY_STEPS_PER_S = 3800  # the authors' numpy Shapes2D on one core of the dev CPU
 
@@ -58,16 +57,6 @@ def make_rollout(env, params, num_envs: int, steps: int, with_final_obs: bool):
     return jax.jit(run)
 
 
-def time_call(fn, *args, repeats: int) -> float:
-    jax.block_until_ready(fn(*args))  # compile and warm up
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
-
-
 def bench_jitted(task, sizes, target, repeats):
     env, params = envs.make(task)
     rows = []
@@ -76,7 +65,7 @@ def bench_jitted(task, sizes, target, repeats):
         row = {"num_envs": n, "scan_steps": steps}
         for label, final in (("steps_per_s", False), ("steps_per_s_with_final_obs", True)):
             fn = make_rollout(env, params, n, steps, final)
-            seconds = time_call(fn, jax.random.key(0), repeats=repeats)
+            _, seconds = time_call(fn, jax.random.key(0), repeats=repeats)
             row[label] = n * steps / seconds
         rows.append(row)
         print(f"  jitted  {n:>7} envs: {row['steps_per_s']:>14,.0f} steps/s   "

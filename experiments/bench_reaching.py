@@ -18,14 +18,12 @@ import argparse
 import datetime
 import os
 import platform
-import statistics
 import sys
-import time
 
 import jax
 
 import envs
-from experiments.common import write_result
+from experiments.common import time_call, write_result
 
 TARGET_STEPS_PER_S = 100_000  # the GPU goal at 4096 worlds
 
@@ -64,19 +62,6 @@ def make_rollout(env, params, num_envs: int, steps: int, mode: str):
         return obs, state.qpos
 
     return jax.jit(run)
-
-
-def time_call(fn, *args, repeats: int) -> tuple[float, float]:
-    """``(compile + first call seconds, median seconds of the timed calls)``."""
-    t0 = time.perf_counter()
-    jax.block_until_ready(fn(*args))
-    first = time.perf_counter() - t0
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        times.append(time.perf_counter() - t0)
-    return first, statistics.median(times)
 
 
 def main(argv=None) -> dict:

@@ -17,27 +17,16 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
-import statistics
 import sys
-import time
 
 import jax
 import jax.numpy as jnp
 
+from experiments.common import time_call
 from roca_jax.config import make_config, stack_configs
 from roca_jax.losses import Transition, make_models
 from roca_jax.replay import ReplayBuffer
 from roca_jax.trainer import Trainer, make_train
-
-
-def median_seconds(fn, *args, repeats=5):
-    jax.block_until_ready(fn(*args))
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
 
 
 def matmul_rate(dtype) -> float:
@@ -45,7 +34,7 @@ def matmul_rate(dtype) -> float:
     a = jax.random.normal(jax.random.key(0), (n, n), dtype)
     b = jax.random.normal(jax.random.key(1), (n, n), dtype)
     f = jax.jit(lambda a, b: a @ b)
-    return 2 * n**3 / median_seconds(f, a, b)
+    return 2 * n**3 / time_call(f, a, b, repeats=5)[1]
 
 
 def bench_updates(args, dtype_name: str, seeds: int, iters: int):
@@ -81,7 +70,7 @@ def bench_updates(args, dtype_name: str, seeds: int, iters: int):
         return jax.lax.scan(body, ts, jax.random.split(key, iters))[0]
 
     fn = jax.jit(jax.vmap(many))
-    seconds = median_seconds(fn, ts, buf, keys, cfg, repeats=3) / iters
+    seconds = time_call(fn, ts, buf, keys, cfg, repeats=3)[1] / iters
     single = jax.jit(lambda ts, buf, key: trainer.update(ts, buf, key, trainer.config)[0])
     one = jax.tree.map(lambda x: x[0], (ts, buf))
     cost = single.lower(*one, keys[0]).compile().cost_analysis()
@@ -96,7 +85,7 @@ def bench_loop(seeds: int, dtype_name: str):
     keys = jax.vmap(jax.random.key)(jnp.arange(seeds))
     runner = jax.jit(jax.vmap(trainer.init))(keys, cfg)
     chunk = jax.jit(jax.vmap(trainer.run_chunk))
-    seconds = median_seconds(lambda r: chunk(r, cfg)[1]["env_steps"], runner, repeats=3)
+    seconds = time_call(lambda r: chunk(r, cfg)[1]["env_steps"], runner, repeats=3)[1]
     return trainer.config.iters_per_eval * trainer.config.num_envs * seeds / seconds
 
 

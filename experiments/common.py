@@ -12,3 +12,22 @@ def write_result(result: dict, path: str | None) -> dict:
             json.dump(result, f, indent=2)
         print(f"wrote {path}")
     return result
+
+
+def time_call(fn, *args, repeats: int) -> tuple[float, float]:
+    """``(seconds of the first call, compile included; median seconds of ``repeats`` more)``,
+    each call waited for with ``jax.block_until_ready``."""
+    import statistics
+    import time
+
+    import jax
+
+    t0 = time.perf_counter()
+    jax.block_until_ready(fn(*args))
+    first = time.perf_counter() - t0
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - t0)
+    return first, statistics.median(times)

@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 
 import envs
-from experiments.bench_envs import time_call
+from experiments.common import time_call
 
 
 def profile_size(env, params, n: int, T: int) -> list[dict]:
@@ -66,7 +66,7 @@ def profile_size(env, params, n: int, T: int) -> list[dict]:
         "step (auto-reset, render)": (full_step, (st0, img0, jax.random.key(3))),
     }
     for name, (body, init) in parts.items():
-        seconds = time_call(scan(body, init), init, repeats=3)
+        _, seconds = time_call(scan(body, init), init, repeats=3)
         rate = n * T / seconds
         results.append({"num_envs": n, "part": name, "envs_per_s": rate})
         print(f"{n:>8} {name:28s} {rate:>16,.0f} env-steps/s", flush=True)
