@@ -22,9 +22,15 @@ def _to_raw(tree):
 
 
 def _abstract_raw(tree):
+    """Shapes, dtypes and placements to restore into. The placement is the template's where it
+    has one, else this process's first device -- never the one recorded in the checkpoint, so
+    that a checkpoint written on a GPU reads on a CPU-only machine and the other way round."""
+    default = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+
     def shape(x):
         raw = jax.eval_shape(jax.random.key_data, x) if _is_key(x) else x
-        return jax.ShapeDtypeStruct(raw.shape, raw.dtype)
+        sharding = getattr(x, "sharding", None) if isinstance(x, jax.Array) else None
+        return jax.ShapeDtypeStruct(raw.shape, raw.dtype, sharding=sharding or default)
 
     return jax.tree.map(shape, tree)
 

@@ -179,3 +179,23 @@ def test_attention_map_figure_from_a_checkpoint(runs, tmp_path):
                      str(tmp / "data"), "--out", str(out)])
     assert out.stat().st_size > 1000 and result["slots"] == (2, 3, 8)
     assert all(-1.0 <= s <= 1.0 for s in result["fg_ari"])
+
+
+def test_the_committed_gpu_checkpoint_loads_on_this_machine():
+    """``pretrained/slate/Navigation5x5`` was written by orbax on a GPU (its metadata names
+    ``cuda:0``); it must restore onto whatever device runs the tests and be found by name."""
+    repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    committed = os.path.join(repo, "pretrained", "slate", "Navigation5x5")
+    assert find_checkpoint("navigation_5x5") == committed
+    config, params = load_params(committed)
+    assert (config.task, config.num_slots, config.slot_size, config.resolution) == (
+        "Navigation5x5", 6, 64, 64)
+    leaves = jax.tree.leaves(params)
+    assert all(leaf.devices() == {jax.devices()[0]} for leaf in leaves)
+    with open(os.path.join(committed, "summary.json")) as f:
+        summary = json.load(f)
+    assert summary["step"] == 20_000 and summary["device"].startswith("NVIDIA")
+    encoder = SlateEncoder.from_task("Navigation5x5")
+    frames = np.zeros((2, 50, 50, 3), np.uint8)
+    slots = encoder(frames, jax.random.key(0))
+    assert slots.shape == (2, 6, 64) and bool(np.all(np.isfinite(np.asarray(slots))))
