@@ -49,6 +49,26 @@ def profile_size(env, params, n: int, T: int) -> list[dict]:
         st = st.replace(positions=(st.positions + 1) % env.width)
         return st, jax.vmap(lambda s: env.render(s, params))(st)
 
+    shift = jnp.array([0, 8, 16], jnp.uint32)
+
+    def packed_image(s):
+        packed = jnp.sum(s.colors.astype(jnp.uint32) << shift, axis=-1, dtype=jnp.uint32)
+        return env._paint(s, packed)
+
+    def render_variant(finish):
+        def body(c):
+            st, _ = c
+            st = st.replace(positions=(st.positions + 1) % env.width)
+            return st, jax.vmap(lambda s: finish(packed_image(s)))(st)
+        return body
+
+    # The byte conversion of the image fused with the painting (what env.render compiles to)
+    # against an image first written as uint32 words (optimization_barrier stops the fusion),
+    # and the words alone (the painting's own cost).
+    barrier = render_variant(lambda img: jax.lax.bitcast_convert_type(
+        jax.lax.optimization_barrier(img), jnp.uint8)[..., :3])
+    words_only = render_variant(lambda img: img)
+
     def full_step(c):
         st, obs, k = c
         k, ka, ks = jax.random.split(k, 3)
@@ -63,6 +83,10 @@ def profile_size(env, params, n: int, T: int) -> list[dict]:
         "step_state": (step_state, st0),
         "reset_state": (reset_state, (st0, jax.random.key(2))),
         "render": (render, (st0, img0)),
+        "render barrier": (barrier, (st0, img0)),
+        "render uint32 words only": (words_only,
+                                     (st0, jnp.zeros((n, env.image_size, env.image_size),
+                                                     jnp.uint32))),
         "step (auto-reset, render)": (full_step, (st0, img0, jax.random.key(3))),
     }
     for name, (body, init) in parts.items():
