@@ -1,8 +1,25 @@
-import jax.numpy as jnp
-import numpy as np
-import pytest
+"""Shared test helpers. Compiled programs are cached on disk (JAX's persistent compilation
+cache, ``.cache/jax-tests`` in the checkout unless ``JAX_COMPILATION_CACHE_DIR`` names another
+folder): most of the suite's time is XLA compiling the same tiny training programs in several
+tests, and a cached program is read back instead of compiled again. Subprocesses inherit the
+setting through the environment. Delete the folder to time a cold run."""
 
-from envs.shapes2d import COLORS, Shapes2DState
+import os
+
+import jax
+
+_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(_ROOT, ".cache", "jax-tests"))
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
+jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+jax.config.update("jax_persistent_cache_min_compile_time_secs",
+                  float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
+
+import jax.numpy as jnp  # noqa: E402  (after the cache settings)
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from envs.shapes2d import COLORS, Shapes2DState  # noqa: E402
 
 
 def hand_state(env, positions, active=None, step=0):
