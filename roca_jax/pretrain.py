@@ -79,8 +79,16 @@ class PretrainState:
 
 
 # ------------------------------------------------------------------ locating checkpoints
-def default_run_dir(task: str) -> str:
-    return os.path.join(CHECKPOINT_ROOT, envs.resolve_name(task))
+def run_name(task: str, preset: str | None = None) -> str:
+    """Folder name of ``task``'s SLATE of ``preset``: ``<Task>`` for the paper's sizes (and
+    for ``None``), ``<Task>-<preset>`` otherwise (e.g. ``Navigation5x5-quick``), so that the
+    small CPU encoder and the paper's never take each other's place."""
+    name = envs.resolve_name(task)
+    return name if preset in (None, "paper") else f"{name}-{preset}"
+
+
+def default_run_dir(task: str, preset: str | None = None) -> str:
+    return os.path.join(CHECKPOINT_ROOT, run_name(task, preset))
 
 
 def _has_params(run_dir: str) -> bool:
@@ -89,9 +97,17 @@ def _has_params(run_dir: str) -> bool:
             and any(name.isdigit() for name in os.listdir(params)))
 
 
-def checkpoint_candidates(task: str) -> list[str]:
+def _preset_of(run_dir: str) -> str | None:
+    try:
+        with open(os.path.join(run_dir, "config.json")) as f:
+            return json.load(f).get("preset")
+    except (OSError, ValueError, AttributeError):
+        return None
+
+
+def checkpoint_candidates(task: str, preset: str | None = None) -> list[str]:
     """Where :func:`find_checkpoint` looks, in order."""
-    name = envs.resolve_name(task)
+    name = run_name(task, preset)
     places = []
     for base in (os.getcwd(), REPO_ROOT):
         for root in (PRETRAINED_ROOT, CHECKPOINT_ROOT):
@@ -101,19 +117,26 @@ def checkpoint_candidates(task: str) -> list[str]:
     return places
 
 
-def find_checkpoint(task: str) -> str:
+def find_checkpoint(task: str, preset: str | None = None) -> str:
     """The run folder of the pre-trained SLATE for ``task``: the committed one under
     ``pretrained/slate/<Task>`` if present, else ``checkpoints/slate/<Task>`` (relative to the
-    current directory, then to the repository). Raises ``FileNotFoundError`` listing every
-    place it looked."""
-    places = checkpoint_candidates(task)
+    current directory, then to the repository). With ``preset`` other than ``"paper"`` the
+    folders are ``<Task>-<preset>`` (:func:`run_name`); with any ``preset``, a folder whose
+    ``config.json`` records another preset is passed over. Only finished runs count (those
+    with ``summary.json``): an interrupted pre-training is resumed, not used; pass its folder
+    explicitly (``--slate-run-dir``) to use it anyway. Raises ``FileNotFoundError`` listing
+    every place it looked."""
+    places = checkpoint_candidates(task, preset)
     for path in places:
-        if _has_params(path):
+        finished = os.path.isfile(os.path.join(path, "summary.json"))
+        if _has_params(path) and finished and (preset is None or _preset_of(path) == preset):
             return path
+    which = "" if preset is None else f" of the '{preset}' preset"
+    flag = "" if preset is None else f" PRESET={preset}"
     raise FileNotFoundError(
-        f"no pre-trained SLATE checkpoint for task {envs.resolve_name(task)!r}; looked for "
-        f"config.json and params/ in: {', '.join(places)}. Pre-train one with "
-        f"`make pretrain TASK={task}`"
+        f"no pre-trained SLATE checkpoint{which} for task {envs.resolve_name(task)!r}; looked "
+        f"for a finished run (config.json, params/, summary.json) in: {', '.join(places)}. "
+        f"Pre-train one with `make pretrain TASK={task}{flag}`"
     )
 
 
@@ -426,7 +449,7 @@ def main(argv=None) -> dict:
 
     try:
         if args.resume:
-            run_dir = args.run_dir or default_run_dir(args.task)
+            run_dir = args.run_dir or default_run_dir(args.task, default_preset(args.preset))
             config_path = os.path.join(run_dir, "config.json")
             if not os.path.isfile(config_path):
                 error(f"--resume needs a run folder holding config.json; {run_dir!r} has none")
@@ -437,7 +460,7 @@ def main(argv=None) -> dict:
             print(f"resuming {run_dir} with its saved config")
         else:
             config, preset = _build_config(args, error)
-            run_dir = args.run_dir or default_run_dir(config.task)
+            run_dir = args.run_dir or default_run_dir(config.task, preset)
             if os.path.exists(os.path.join(run_dir, "config.json")):
                 if not args.overwrite:
                     error(f"{run_dir} already holds a run; pass --resume to continue it, "

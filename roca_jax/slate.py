@@ -744,7 +744,9 @@ class SlateEncoder:
         return cls(config, params)
 
     @classmethod
-    def from_task(cls, task: str) -> SlateEncoder:
+    def from_task(cls, task: str, preset: str | None = None) -> SlateEncoder:
+        """The pre-trained encoder of ``task`` (``preset``: only a checkpoint of that SLATE
+        preset; see :func:`roca_jax.pretrain.find_checkpoint`)."""
         from roca_jax.pretrain import find_checkpoint
 
-        return cls.from_run_dir(find_checkpoint(task))
+        return cls.from_run_dir(find_checkpoint(task, preset))

@@ -3,6 +3,7 @@ uninterrupted run, finding checkpoints by task name, the encoder interface, and 
 
 import json
 import os
+import shutil
 
 import jax
 import numpy as np
@@ -12,6 +13,7 @@ import slate_support
 from roca_jax.pretrain import (
     batch_indices,
     checkpoint_candidates,
+    default_run_dir,
     find_checkpoint,
     load_params,
     main,
@@ -118,6 +120,32 @@ def test_find_checkpoint_by_task_name(runs, tmp_path, monkeypatch):
     assert find_checkpoint("navigation3x3") == str(committed)
     with pytest.raises(ValueError, match="unknown task 'navigation4x4'"):
         find_checkpoint("navigation4x4")
+
+
+def test_a_preset_finds_only_its_own_finished_run(runs, tmp_path, monkeypatch):
+    tmp = runs[0]
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr("roca_jax.pretrain.REPO_ROOT", str(tmp_path / "repo"))
+    assert default_run_dir("navigation_3x3", "quick") == os.path.join(
+        "checkpoints", "slate", "Navigation3x3-quick")
+    assert default_run_dir("navigation3x3", "paper") == os.path.join(
+        "checkpoints", "slate", "Navigation3x3")
+    quick = tmp_path / "checkpoints" / "slate" / "Navigation3x3-quick"
+    quick.parent.mkdir(parents=True)
+    os.symlink(tmp / "full", quick)
+    assert find_checkpoint("navigation3x3", "quick") == str(quick)
+    # The tiny runs are of the quick preset: under the paper's folder name they are passed
+    # over when the paper preset is asked for (and found when no preset is named).
+    os.symlink(tmp / "full", tmp_path / "checkpoints" / "slate" / "Navigation3x3")
+    with pytest.raises(FileNotFoundError, match="of the 'paper' preset"):
+        find_checkpoint("navigation3x3", "paper")
+    assert find_checkpoint("navigation3x3") == str(tmp_path / "checkpoints" / "slate"
+                                                    / "Navigation3x3")
+    # An interrupted pre-training (parameters saved, no summary.json) is not used.
+    unfinished = tmp_path / "pretrained" / "slate" / "Navigation3x3-quick"
+    shutil.copytree(tmp / "full", unfinished)
+    os.remove(unfinished / "summary.json")
+    assert find_checkpoint("navigation3x3", "quick") == str(quick)
 
 
 def test_the_encoder_loads_from_a_run_folder(runs):
