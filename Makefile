@@ -6,7 +6,12 @@ STAMP := $(VENV)/.installed
 PY := $(VENV)/bin/python
 
 TASK ?= navigation5x5
-OBS ?= state
+# slots: frozen SLATE on rendered frames (ROCA; pre-trains the task's SLATE first when no
+# checkpoint exists); state: ground-truth object vectors (ROCA:state).
+OBS ?= slots
+# The agent: roca, or a comparison system of the paper (`python -m roca_jax.train --help`
+# lists them; README.md too). sac_cnn and roca_cswm read raw frames (OBS is not passed).
+ALGO ?= roca
 SEEDS ?= 1
 PRESET ?=
 ARGS ?=
@@ -21,8 +26,11 @@ $(STAMP): pyproject.toml constraints.txt
 
 venv: $(STAMP)
 
+# ALGO (default ROCA) on TASK. The run folder (runs/<task>-<preset>-<obs>[-<algo>]-s<seeds>/)
+# gets config.json,
+# metrics.jsonl, TensorBoard events, checkpoints (the final one included) and eval_curve.png.
 train: $(STAMP)
-	$(PY) -m roca_jax.train --task $(TASK) --obs $(OBS) --seeds $(SEEDS) $(if $(PRESET),--preset $(PRESET)) $(ARGS)
+	$(PY) -m roca_jax.train --task $(TASK) --algo $(ALGO) $(if $(filter sac_cnn roca_cswm,$(ALGO)),,--obs $(OBS)) --seeds $(SEEDS) $(if $(PRESET),--preset $(PRESET)) $(ARGS)
 
 # SLATE pre-training for TASK: random-policy frames under data/slate/, the run (and the
 # parameters ROCA finds by task name) under checkpoints/slate/<Task>/.
@@ -30,7 +38,7 @@ pretrain: $(STAMP)
 	$(PY) -m roca_jax.pretrain --task $(TASK) $(if $(PRESET),--preset $(PRESET)) $(ARGS)
 
 test: $(STAMP)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n 2 --dist loadfile
 
 test-learning: $(STAMP)
 	$(PY) -m pytest -q -m slow -o addopts=""
@@ -39,7 +47,7 @@ DEVICE = $$($(PY) -c "import jax; print(jax.devices()[0].platform)")
 
 bench: $(STAMP)
 	$(PY) -m experiments.bench_envs --out experiments/results/bench_envs_$(DEVICE).json
-	$(PY) -m experiments.bench_updates --loop --out experiments/results/bench_updates_$(DEVICE).json
+	$(PY) -m experiments.bench_updates --loop --obs state slots --out experiments/results/bench_updates_$(DEVICE).json
 	$(PY) -m experiments.bench_reaching --sizes 16 1024 4096 --out experiments/results/bench_reaching_$(DEVICE).json
 
 lint: $(STAMP)

@@ -5,6 +5,20 @@ decide array shapes, network sizes and loop lengths, so they are fixed for a com
 Every other field is a leaf: ``jax.vmap`` over a config whose leaves carry a leading axis runs a
 grid of hyperparameters (learning rates, tau, gamma, target-entropy coefficient, initial
 temperature) as one program -- see :func:`stack_configs`.
+
+Observations (``obs_mode``): ``"state"`` reads the environment's ground-truth object vectors
+(the paper's ROCA:state); ``"slots"`` renders every environment and reads it through the
+frozen pre-trained SLATE (the paper's ROCA). The library default stays ``"state"``; the command
+line and the Makefile default to ``"slots"``.
+
+Temperature and entropy target (REFERENCE.md section 4; the paper states neither the initial
+temperature nor, for discrete tasks, more than the target's coefficient):
+
+* discrete tasks (Shapes2D): target entropy ``target_entropy_coef x log|A|`` (0.6 in the
+  paper's tuned runs), initial alpha 0.005 in the ``paper`` preset (measured, see ``PRESETS``);
+* continuous tasks (Object Reaching): target entropy ``target_entropy`` = -dim(A) = -3 (the
+  reference's value, SAC's usual heuristic), initial alpha 1.0 -- the authors' continuous
+  prototype starts there (the SAC library default), so both presets keep it.
 """
 
 from __future__ import annotations
@@ -18,6 +32,66 @@ import jax.numpy as jnp
 from flax import struct
 
 import envs
+from roca_jax import slate
+
+#: Observation encoders the trainer knows. ``"pixels"``: the raw uint8 frames themselves, for
+#: the variants whose encoder is trained online (``sac_cnn``, ``roca_cswm``).
+OBS_MODES = ("state", "slots", "pixels")
+
+#: The paper's agent and its comparison systems (``--algo``): name -> one-line description.
+#: Each is a configuration of the one training loop (``roca_jax.trainer``), except ``ocrl``,
+#: which is PPO (``roca_jax.ppo``, dispatched by the command line).
+ALGOS: dict[str, str] = {
+    "roca": "ROCA: SAC with a GNN world-model critic Q = R + gamma V(z + dz) (the default)",
+    "roca_no_tuning": "ROCA with the target entropy 0.98 x log|A| instead of the tuned "
+                      "coefficient",
+    "roca_no_action_edge": "ROCA whose transition and reward edge models get no action",
+    "roca_no_action_node": "ROCA whose transition and reward node models get no action",
+    "sac_cnn": "SAC on pixels: a DQN CNN trained end to end by the critic loss, MLP actor "
+               "and critic",
+    "sac_slate": "SAC on the mean of the frozen slots: MLP actor and MLP critic Q(z, a)",
+    "sac_wm_slate": "monolithic ROCA: the mean of the slots, MLP world model in the critic",
+    "sac_gnn_slate": "ROCA without the world model: GNN actor, GNN critic Q(z, a)",
+    "roca_cswm": "ROCA on a C-SWM encoder trained online by the contrastive world-model loss",
+    "roca_slate_online": "ROCA with SLATE fine-tuned online on replay frames",
+    "roca_sparse_gnn": "ROCA whose GNN messages are scaled by per-object interaction "
+                       "weights (Interaction_GNN)",
+    "roca_sparse_srics": "ROCA whose GNN messages are scaled by Bernoulli edge weights with "
+                         "a KL sparsity prior (SRICS)",
+    "ocrl": "OCRL: PPO with transformer pooling over the frozen slots",
+}
+
+#: ALGOs listed in :data:`ALGOS` whose wiring is not finished: ``validate`` refuses them.
+ALGOS_NOT_WIRED: dict[str, str] = {
+    "roca_slate_online": "online SLATE fine-tuning (re-encoding replay frames with the "
+                         "current SLATE every update) is not wired into the trainer yet",
+}
+
+#: ALGOs whose observations are raw frames with an encoder trained online (``obs_mode``
+#: ``"pixels"``: the replay buffer holds the uint8 frames).
+PIXEL_ALGOS = ("sac_cnn", "roca_cswm")
+
+#: Fields an ALGO fixes: ``validate`` sets them where the config holds the field's default and
+#: refuses a different value.
+ALGO_FIXED: dict[str, dict] = {
+    "roca_no_tuning": dict(target_entropy_coef=0.98),
+    "roca_no_action_edge": dict(action_in_edges=False),
+    "roca_no_action_node": dict(action_in_nodes=False),
+    "sac_cnn": dict(obs_mode="pixels"),
+    "roca_cswm": dict(obs_mode="pixels", shared_world_model=True),
+}
+
+#: Defaults an ALGO brings to :func:`make_config` (a preset layer: overrides still win).
+ALGO_DEFAULTS: dict[str, dict] = {
+    "roca_cswm": dict(batch_size=256),  # the paper's C-SWM batch
+}
+
+
+def _same(have, want) -> bool:
+    """``have == want`` for a static value, or (all close) for a possibly stacked number."""
+    if isinstance(want, bool | str):
+        return have == want
+    return bool(jnp.allclose(jnp.asarray(have, jnp.float32), jnp.float32(want)))
 
 
 def static(default):
@@ -28,7 +102,20 @@ def static(default):
 class TrainConfig:
     # ---------------------------------------------------------------- static
     task: str = static("Navigation5x5")
-    obs_mode: Literal["state"] = static("state")
+    #: Which agent (:data:`ALGOS`); every one but ``ocrl`` is a configuration of this trainer.
+    algo: str = static("roca")
+    #: "state": ground-truth object vectors (ROCA:state); "slots": frozen SLATE from pixels.
+    obs_mode: Literal["state", "slots"] = static("state")
+    #: Slots mode: the SLATE sizes this config expects (the reference's table, section 3, in
+    #: the presets); a checkpoint of other sizes is refused. 0 accepts the checkpoint's.
+    num_slots: int = static(0)
+    slot_size: int = static(0)
+    #: Slots mode: the SLATE preset ("paper" or "quick") the command line pre-trains when no
+    #: checkpoint for the task exists yet.
+    slate_preset: str = static("paper")
+    #: Also keep the raw uint8 frames of ``obs`` and ``next_obs`` in the replay buffer (for
+    #: variants that train an encoder online); off by default (12 KB per 64x64 frame).
+    store_frames: bool = static(False)
     num_envs: int = static(16)
     total_steps: int = static(1_000_000)  # environment steps, all parallel envs together
     prefill_steps: int = static(5_000)  # uniform-random-policy transitions before learning
@@ -37,6 +124,9 @@ class TrainConfig:
     updates_per_step: int = static(1)  # updates per vectorised environment step
     eval_every: int = static(10_000)  # environment steps between evaluations
     eval_episodes: int = static(30)
+    #: Object Reaching only: episodes of the greedy policy per evaluation with distractor
+    #: colours never seen in training (``evaluation.unseen_distractor_colors``); 0: none.
+    unseen_eval_episodes: int = static(100)
     hidden: int = static(512)
     num_layers: int = static(3)
     embed_dim: int = static(512)
@@ -57,9 +147,12 @@ class TrainConfig:
     lr_alpha: float = 3e-4
     #: Discrete target entropy = coefficient x log|A| (0.6 in the paper's tuned runs).
     target_entropy_coef: float = 0.6
-    #: Continuous target entropy (-3 for Object Reaching).
+    #: Continuous target entropy: -dim(A), i.e. -3 for Object Reaching (the reference's
+    #: value). Unused by discrete tasks.
     target_entropy: float = -3.0
-    #: Initial temperature: not stated by the paper; the authors' discrete SAC code uses 0.1.
+    #: Initial temperature: not stated by the paper. The authors' discrete SAC code uses 0.1,
+    #: their continuous prototype 1.0; each preset records its choice (``PRESETS``,
+    #: ``task_preset``).
     init_alpha: float = 0.1
     beta_transition: float = 1.0
     beta_reward: float = 1.0
@@ -83,7 +176,9 @@ class TrainConfig:
 
     def validate(self, discrete: bool = True) -> TrainConfig:
         """Raise ``ValueError`` naming the bad field for configurations that contradict
-        themselves; called before anything is compiled."""
+        themselves; called before anything is compiled. Returns the config with the fields
+        its ``algo`` fixes (:data:`ALGO_FIXED`) set where they held their defaults."""
+        self = self._apply_algo()
         positive = ["num_envs", "total_steps", "buffer_size", "batch_size", "updates_per_step",
                     "eval_every", "eval_episodes", "hidden", "num_layers", "embed_dim",
                     "head_hidden"]
@@ -91,19 +186,20 @@ class TrainConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name}={value!r} must be a positive integer")
-        if self.prefill_steps < self.batch_size:
+        ppo = self.algo == "ocrl"  # PPO: no replay buffer, prefill or SAC updates
+        if not ppo and self.prefill_steps < self.batch_size:
             raise ValueError(
                 f"batch_size={self.batch_size} is larger than prefill_steps="
                 f"{self.prefill_steps}: the first update would sample more transitions than "
                 "the buffer holds"
             )
-        if self.buffer_size < self.prefill_steps:
+        if not ppo and self.buffer_size < self.prefill_steps:
             raise ValueError(
                 f"buffer_size={self.buffer_size} cannot hold prefill_steps={self.prefill_steps}"
             )
-        if self.num_envs > self.buffer_size:
+        if not ppo and self.num_envs > self.buffer_size:
             raise ValueError(f"num_envs={self.num_envs} exceeds buffer_size={self.buffer_size}")
-        if self.steps_per_env <= self.prefill_iters:
+        if not ppo and self.steps_per_env <= self.prefill_iters:
             raise ValueError(
                 f"total_steps={self.total_steps} leaves no learning after prefill_steps="
                 f"{self.prefill_steps} with num_envs={self.num_envs}"
@@ -112,8 +208,16 @@ class TrainConfig:
             raise ValueError(
                 f"compute_dtype={self.compute_dtype!r} is not one of 'float32', 'bfloat16'"
             )
-        if self.obs_mode not in ("state",):
-            raise ValueError(f"obs_mode={self.obs_mode!r} is not one of 'state'")
+        if self.obs_mode not in OBS_MODES:
+            raise ValueError(f"obs_mode={self.obs_mode!r} is not one of "
+                             f"{', '.join(map(repr, OBS_MODES))}")
+        for name in ("num_slots", "slot_size", "unseen_eval_episodes"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+                raise ValueError(f"{name}={value!r} must be a non-negative integer")
+        if self.slate_preset not in slate.PRESETS:
+            raise ValueError(f"slate_preset={self.slate_preset!r} is not one of "
+                             f"{', '.join(map(repr, slate.PRESETS))}")
         for name in ("gamma", "tau"):
             value = float(jnp.max(jnp.asarray(getattr(self, name))))
             low = float(jnp.min(jnp.asarray(getattr(self, name))))
@@ -122,6 +226,33 @@ class TrainConfig:
         if float(jnp.min(jnp.asarray(self.init_alpha))) <= 0:
             raise ValueError(f"init_alpha={self.init_alpha!r} must be positive")
         return self
+
+    def _apply_algo(self) -> TrainConfig:
+        if self.algo not in ALGOS:
+            raise ValueError(f"algo={self.algo!r} is not one of "
+                             f"{', '.join(map(repr, ALGOS))}")
+        if self.algo in ALGOS_NOT_WIRED:
+            raise ValueError(f"algo={self.algo!r} is not wired yet: "
+                             f"{ALGOS_NOT_WIRED[self.algo]}")
+        defaults = {f.name: f.default for f in dataclasses.fields(self)}
+        fixes = {}
+        for name, want in ALGO_FIXED.get(self.algo, {}).items():
+            have = getattr(self, name)
+            if _same(have, want):
+                continue
+            if not _same(have, defaults[name]):
+                raise ValueError(f"algo={self.algo!r} needs {name}={want!r}, got "
+                                 f"{name}={have!r}")
+            fixes[name] = want
+        if self.algo not in PIXEL_ALGOS and self.obs_mode == "pixels":
+            raise ValueError(f"obs_mode='pixels' (raw frames) is only for the ALGOs with an "
+                             f"encoder trained online ({', '.join(PIXEL_ALGOS)}); algo="
+                             f"{self.algo!r} reads 'state' or 'slots'")
+        out = self.replace(**fixes) if fixes else self
+        if out.obs_mode == "pixels" and out.store_frames:
+            raise ValueError("store_frames=True with obs_mode='pixels': the buffer already "
+                             "holds the frames as the observations")
+        return out
 
     def to_json(self) -> str:
         def plain(v):
@@ -190,17 +321,56 @@ PRESETS: dict[str, dict] = {
 }
 
 
-#: Per-task refinements of a preset, applied on top of it.
+#: The tasks of the paper (and Navigation3x3, the CPU learning-test task): action space
+#: (REFERENCE.md sections 1-2) and which SLATE sizes their slots have (section 3, per preset
+#: in ``roca_jax.slate``). ``make_config`` builds each task's preset from this table.
+TASKS: dict[str, dict] = {
+    "Navigation5x5": dict(action_space="discrete", action_size=16),
+    "PushingNoAgent5x5": dict(action_space="discrete", action_size=16),
+    "Navigation10x10": dict(action_space="discrete", action_size=28),
+    "Navigation5x5MultiShape": dict(action_space="discrete", action_size=16),
+    "Navigation5x5MultiColor": dict(action_space="discrete", action_size=16),
+    "ObjectReaching": dict(action_space="continuous", action_size=3),
+    "ObjectReachingBGYR": dict(action_space="continuous", action_size=3),
+    "Navigation3x3": dict(action_space="discrete", action_size=4),
+}
+
+#: Per-task refinements of a preset, applied on top of it and of :func:`task_preset`.
 TASK_PRESETS: dict[tuple[str, str], dict] = {
     # Four updates per vectorised step (a replay ratio of 1/2 with 8 envs) at the paper's
     # learning rates: with lr 1e-3 and one update the Q gaps of 0.01-0.02 between moves were
     # learned on some seeds only, and unlearned again on others.
     ("quick", "Navigation3x3"): dict(updates_per_step=4, total_steps=20_000, eval_every=2_000),
+    # The distribution-shift experiment reports convergence within 400k steps (the paper).
+    ("paper", "Navigation5x5MultiShape"): dict(total_steps=400_000),
+    ("paper", "Navigation5x5MultiColor"): dict(total_steps=400_000),
 }
 
 
+def task_preset(task: str, preset: str) -> dict:
+    """What a preset sets for ``task`` beyond :data:`PRESETS`: the slot count and size of
+    the task's SLATE of the same preset (``roca_jax.slate.make_slate_config``), the SLATE
+    preset to pre-train, and for continuous actions the entropy target -dim(A) and the
+    initial temperature 1.0 (the authors' continuous prototype; REFERENCE.md section 4)."""
+    out: dict = {}
+    try:
+        sizes = slate.make_slate_config(task, preset)
+    except ValueError:  # a task without SLATE sizes: slots mode takes the checkpoint's
+        sizes = None
+    if sizes is not None:
+        out.update(num_slots=sizes.num_slots, slot_size=sizes.slot_size, slate_preset=preset)
+    facts = TASKS.get(task)
+    if facts is not None and facts["action_space"] == "continuous":
+        out.update(target_entropy=-float(facts["action_size"]), init_alpha=1.0)
+    return out
+
+
 def make_config(task: str, preset: str = "paper", **overrides) -> TrainConfig:
-    """The preset's config for ``task`` (case and ``_`` ignored), then ``overrides``."""
+    """The preset's config for ``task`` (case and ``_`` ignored), then ``overrides``.
+
+    Layers, later ones winning: :data:`PRESETS` ``[preset]``, :func:`task_preset`,
+    :data:`TASK_PRESETS` ``[(preset, task)]``, the ALGO's :data:`ALGO_DEFAULTS` and
+    :data:`ALGO_FIXED` (``overrides["algo"]``, default ``roca``), ``overrides``."""
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; known presets: {', '.join(PRESETS)}")
     task = envs.resolve_name(task)
@@ -208,5 +378,7 @@ def make_config(task: str, preset: str = "paper", **overrides) -> TrainConfig:
     unknown = sorted(set(overrides) - fields)
     if unknown:
         raise ValueError(f"unknown config fields {unknown}; known: {sorted(fields)}")
-    by_task = TASK_PRESETS.get((preset, task), {})
-    return TrainConfig(task=task, **{**PRESETS[preset], **by_task, **overrides})
+    by_task = {**task_preset(task, preset), **TASK_PRESETS.get((preset, task), {})}
+    algo = overrides.get("algo", "roca")
+    by_algo = {**ALGO_DEFAULTS.get(algo, {}), **ALGO_FIXED.get(algo, {})}
+    return TrainConfig(task=task, **{**PRESETS[preset], **by_task, **by_algo, **overrides})

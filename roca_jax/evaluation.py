@@ -11,6 +11,21 @@ import jax.numpy as jnp
 Policy = Callable[[jax.Array, jax.Array, object], jax.Array]
 
 
+def _no_tally(n: int):
+    """Per-episode ``(done, return, length, success)`` before the first step."""
+    return (jnp.zeros(n, bool), jnp.zeros(n), jnp.zeros(n, jnp.int32), jnp.zeros(n, bool))
+
+
+def _tally(tally, reward, terminated, truncated, info):
+    """One step of every episode counted; steps after an episode's end are ignored."""
+    done, ret, length, success = tally
+    live = ~done
+    ret = ret + jnp.where(live, reward, 0.0)
+    length = length + live.astype(jnp.int32)
+    success = success | (live & info.get("is_success", jnp.zeros_like(done)))
+    return done | terminated | truncated, ret, length, success
+
+
 def run_episodes(env, params, policy: Policy, key: jax.Array, num_episodes: int,
                  max_steps: int | None = None) -> dict[str, jax.Array]:
     """Run ``num_episodes`` episodes in parallel, one per vmapped environment.
@@ -36,20 +51,86 @@ def run_episodes(env, params, policy: Policy, key: jax.Array, num_episodes: int,
         obs, state, reward, terminated, truncated, info = step(
             jax.random.split(k_env, num_episodes), state, action, params
         )
-        live = ~done
-        ret = ret + jnp.where(live, reward, 0.0)
-        length = length + live.astype(jnp.int32)
-        success = success | (live & info.get("is_success", jnp.zeros_like(done)))
-        done = done | terminated | truncated
+        done, ret, length, success = _tally((done, ret, length, success), reward,
+                                            terminated, truncated, info)
         return (obs, state, done, ret, length, success), None
 
-    zeros = jnp.zeros(num_episodes)
-    init = (obs, state, jnp.zeros(num_episodes, bool), zeros,
-            jnp.zeros(num_episodes, jnp.int32), jnp.zeros(num_episodes, bool))
+    init = (obs, state, *_no_tally(num_episodes))
     (_, _, _, ret, length, success), _ = jax.lax.scan(
         body, init, jax.random.split(k_run, max_steps)
     )
     return {"return": ret, "length": length, "success": success}
+
+
+#: ``observe(key, obs [E, ...], state, memory) -> memory`` for a batch of environments, with
+#: ``memory=None`` at the first step (e.g. SLATE slots pre-initialised from the last step's).
+Observe = Callable[[jax.Array, jax.Array, object, object], object]
+#: ``act(key, memory) -> actions [E, ...]`` for the batch.
+BatchPolicy = Callable[[jax.Array, object], jax.Array]
+
+
+def run_encoded_episodes(env, params, observe: Observe, act: BatchPolicy, key: jax.Array,
+                         num_episodes: int, max_steps: int | None = None
+                         ) -> dict[str, jax.Array]:
+    """:func:`run_episodes` for a policy that reads a batched, stateful encoding of the
+    observations: ``memory = observe(k, obs, state, None)`` after the resets, then each step
+    ``action = act(k, memory)``, step, ``memory = observe(k, obs, state, memory)``. Both see
+    all ``num_episodes`` environments at once (one encoder call per step). Same outputs as
+    :func:`run_episodes`; steps after an episode's end are ignored."""
+    if max_steps is None:
+        max_steps = int(params.max_steps)
+    k_reset, k_first, k_run = jax.random.split(key, 3)
+    obs, state = jax.vmap(env.reset_env, in_axes=(0, None))(
+        jax.random.split(k_reset, num_episodes), params
+    )
+    memory = observe(k_first, obs, state, None)
+    step = jax.vmap(env.step_env, in_axes=(0, 0, 0, None))
+
+    def body(carry, k):
+        memory, state, done, ret, length, success = carry
+        k_act, k_env, k_obs = jax.random.split(k, 3)
+        action = act(k_act, memory)
+        obs, state, reward, terminated, truncated, info = step(
+            jax.random.split(k_env, num_episodes), state, action, params
+        )
+        memory = observe(k_obs, obs, state, memory)
+        done, ret, length, success = _tally((done, ret, length, success), reward,
+                                            terminated, truncated, info)
+        return (memory, state, done, ret, length, success), None
+
+    init = (memory, state, *_no_tally(num_episodes))
+    (_, _, _, ret, length, success), _ = jax.lax.scan(
+        body, init, jax.random.split(k_run, max_steps)
+    )
+    return {"return": ret, "length": length, "success": success}
+
+
+def unseen_distractor_colors(params) -> jax.Array | None:
+    """Distractor colours an Object Reaching agent never saw in training, for the paper's
+    out-of-distribution success rate; None for tasks without distractor colours.
+
+    The paper does not list its unseen colours. Here they are the distractor colours of the
+    other colour schemes (``envs.object_reaching.COLOR_SCHEMES``) that the trained palette
+    and target lack: VOYC-trained agents meet green and red distractors, BGYR-trained ones
+    orange and cyan (yellow is in both palettes). The palette is passed as the params'
+    ``distractor_colors``, drawn per distractor as in training."""
+    if not hasattr(params, "distractor_colors"):
+        return None
+    import numpy as np
+
+    from envs.object_reaching import COLOR_SCHEMES
+
+    palette = np.asarray(params.distractor_colors, np.float32)
+    seen = np.concatenate([palette, np.asarray(params.target_color, np.float32)[None]])
+    unseen = []
+    for _, distractors in COLOR_SCHEMES.values():
+        for colour in np.asarray(distractors, np.float32):
+            new = not np.any(np.all(np.abs(seen - colour) < 1e-3, axis=-1))
+            if new and not any(np.allclose(colour, u, atol=1e-3) for u in unseen):
+                unseen.append(colour)
+    if not unseen:
+        return None
+    return jnp.asarray(np.stack(unseen))
 
 
 def uniform_random_policy(env, params) -> Policy:

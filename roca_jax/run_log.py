@@ -69,35 +69,57 @@ def group_by_point(rows: list[dict], swept: list[str]) -> dict[str, list[dict]]:
     return groups
 
 
+def _band(ax, group, key, steps, style, color, name):
+    """Mean +- std over the group's rows (seeds) of ``key`` per step; False if not logged."""
+    if not all(key in r for r in group):
+        return False
+    by_step = {s: [r[key] for r in group if r["env_steps"] == s] for s in steps}
+    mean = np.array([np.mean(by_step[s]) for s in steps])
+    std = np.array([np.std(by_step[s]) for s in steps])
+    ax.plot(steps, mean, style, color=color, label=name)
+    ax.fill_between(steps, mean - std, mean + std, alpha=0.2, color=color)
+    return True
+
+
 def plot_curve(rows: list[dict], path: str, title: str, baseline: float | None = None,
                swept: list[str] = ()) -> None:
     """Evaluation returns (greedy, and sampled where logged) against environment steps, mean
-    +- std over seeds; one pair of curves per grid point of a sweep (fields ``swept``)."""
+    +- std over seeds; one pair of curves per grid point of a sweep (fields ``swept``). Where
+    success rates are logged, a second panel shows them (greedy, sampled, and with unseen
+    distractor colours for Object Reaching), in the style of the SLATE ``curves.png``."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+    success = bool(rows) and all("eval_success" in r for r in rows)
+    fig, axes = plt.subplots(1, 2 if success else 1, figsize=(13 if success else 7, 4.5),
+                             squeeze=False)
+    ax, ax_success = axes[0, 0], (axes[0, 1] if success else None)
     curves = [("eval_return", "greedy", "-"), ("eval_return_sampled", "sampled", ":")]
+    rates = [("eval_success", "greedy", "-"), ("eval_success_sampled", "sampled", ":"),
+             ("eval_success_unseen", "greedy, unseen distractor colours", "--")]
     for g, (label, group) in enumerate(group_by_point(rows, list(swept)).items()):
         steps = sorted({r["env_steps"] for r in group})
+        suffix = f", {label}" if label else ""
         for key, mode, style in curves:
-            if not all(key in r for r in group):
-                continue
-            by_step = {s: [r[key] for r in group if r["env_steps"] == s] for s in steps}
-            mean = np.array([np.mean(by_step[s]) for s in steps])
-            std = np.array([np.std(by_step[s]) for s in steps])
-            color = f"C{g}"
-            name = f"{mode} evaluation return" + (f", {label}" if label else "")
-            ax.plot(steps, mean, style, color=color, label=name)
-            ax.fill_between(steps, mean - std, mean + std, alpha=0.2, color=color)
+            _band(ax, group, key, steps, style, f"C{g}", f"{mode} evaluation return{suffix}")
+        if success:
+            for key, mode, style in rates:
+                _band(ax_success, group, key, steps, style, f"C{g}", f"{mode}{suffix}")
     if baseline is not None:
         ax.axhline(baseline, color="gray", linestyle="--", label="uniform random policy")
     ax.set_xlabel("environment steps")
     ax.set_ylabel("return")
-    ax.set_title(title)
+    ax.set_title("evaluation return (mean +- std over seeds)")
     ax.legend(fontsize=7)
+    if success:
+        ax_success.set_ylim(-0.02, 1.02)
+        ax_success.set_xlabel("environment steps")
+        ax_success.set_ylabel("success rate")
+        ax_success.set_title("evaluation success rate")
+        ax_success.legend(fontsize=7)
+    fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)

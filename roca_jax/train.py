@@ -1,13 +1,28 @@
 """``python -m roca_jax.train``: train ROCA on a task, several seeds vmapped in one program.
 
+``--algo`` picks the agent: ROCA (the default) or one of the paper's comparison systems (the
+list below), each a configuration of the one compiled SAC training loop
+(``roca_jax.trainer``), except ``ocrl``, PPO over frozen slots (``roca_jax.ppo``), which
+writes the same run folder.
+
 The run folder (``--run-dir``, default ``runs/<task>-<preset>-<obs>-s<seeds>``) receives
 ``config.json``, ``metrics.jsonl`` (one line per evaluation and seed), TensorBoard event files
 under ``tb/``, orbax checkpoints under ``checkpoints/`` (after every evaluation, the newest two
 kept) and ``eval_curve.png``. ``--resume`` continues a run from its newest checkpoint with the
 run's saved config and gives the same numbers as a run that was never interrupted.
 
+Observations (``--obs``): ``slots`` (the default for the paper's tasks; ROCA) reads rendered
+frames through the frozen pre-trained SLATE of the task, found by task name
+(``pretrained/slate/<Task>``, then ``checkpoints/slate/<Task>``, or ``--slate-run-dir``); when
+none exists the run first pre-trains one (``python -m roca_jax.pretrain`` with the config's
+``slate_preset``: quick on a CPU, paper on an accelerator) and says so. ``state`` (the default
+for Navigation3x3, the CPU test task) reads ground-truth object vectors (ROCA:state).
+
 Evaluation: every ``eval_every`` environment steps, ``eval_episodes`` episodes with the
-greedy policy (the actor's most probable action), per seed.
+greedy policy (the actor's most probable action, or ``tanh(mean)`` for continuous actions)
+and as many sampled from the policy, per seed: return and success rate. Object Reaching also
+reports the greedy success rate over ``unseen_eval_episodes`` episodes with unseen distractor
+colours. The printed figures and the final summary are mean and std over seeds.
 """
 
 from __future__ import annotations
@@ -27,24 +42,56 @@ import numpy as np
 import envs
 from roca_jax.checkpoint import Checkpointer
 from roca_jax.cli import default_preset, parse_overrides, parse_value
-from roca_jax.config import PRESETS, TrainConfig, make_config, stack_configs
+from roca_jax.config import (
+    ALGOS,
+    OBS_MODES,
+    PIXEL_ALGOS,
+    PRESETS,
+    TrainConfig,
+    make_config,
+    stack_configs,
+)
 from roca_jax.evaluation import run_episodes, uniform_random_policy
 from roca_jax.run_log import RunLog, plot_curve
 from roca_jax.sharding import describe, initialize_distributed, member_mesh, shard_members
-from roca_jax.trainer import make_train
+from roca_jax.slate import SlateEncoder
+from roca_jax.trainer import make_train, prepare
+
+#: Tasks whose ``--obs`` default is ``state``: Navigation3x3 is not a task of the paper, only
+#: the CPU learning-test task (its tests and results use ground-truth vectors).
+STATE_DEFAULT_TASKS = ("Navigation3x3",)
 
 LOSS_METRICS = ("critic_loss", "actor_loss", "transition_loss", "reward_loss",
                 "temperature_loss")
 
 
 def parse_args(argv=None):
-    parser = argparse.ArgumentParser(prog="python -m roca_jax.train", description=__doc__)
+    algos = "\n".join(f"  {name:<20} {text}" for name, text in ALGOS.items())
+    parser = argparse.ArgumentParser(prog="python -m roca_jax.train", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter,
+                                     epilog=f"--algo values:\n{algos}")
     parser.add_argument("--task", default="navigation5x5",
                         help="task name, case and '_' ignored: "
                         + ", ".join(envs.registered_names()))
-    parser.add_argument("--obs", default="state", choices=["state"],
-                        help="observation encoder: 'state' = ground-truth object vectors "
-                        "(ROCA:state)")
+    parser.add_argument("--algo", default="roca", choices=list(ALGOS), metavar="ALGO",
+                        help="the agent (default roca): " + "; ".join(
+                            f"{name}: {text}" for name, text in ALGOS.items()))
+    parser.add_argument("--obs", default=None, choices=list(OBS_MODES),
+                        help="observation encoder: 'slots' = frozen pre-trained SLATE on "
+                        "rendered frames (ROCA; default, except for Navigation3x3), 'state' = "
+                        "ground-truth object vectors (ROCA:state), 'pixels' = the raw frames "
+                        "(the only mode, and the default, of " + ", ".join(PIXEL_ALGOS)
+                        + ", whose encoder trains online)")
+    parser.add_argument("--ppo-set", action="append", default=[], metavar="FIELD=VALUE",
+                        help="--algo ocrl: override a PPOConfig field (repeatable), e.g. "
+                        "--ppo-set num_steps=32")
+    parser.add_argument("--slate-run-dir", default=None,
+                        help="slots mode: the SLATE run folder to read (default: found by "
+                        "task name, pre-trained first if missing)")
+    parser.add_argument("--slate-set", action="append", default=[], metavar="FIELD=VALUE",
+                        help="slots mode, when a SLATE must be pre-trained first: override a "
+                        "SlateConfig field of that pre-training (repeatable), e.g. "
+                        "--slate-set steps=500")
     parser.add_argument("--preset", choices=list(PRESETS), default=None,
                         help="hyperparameters: 'paper' or 'quick' (default: quick on a CPU, "
                         "paper on an accelerator)")
@@ -74,7 +121,47 @@ def build_config(args, parser_error) -> TrainConfig:
     if args.steps is not None:
         overrides["total_steps"] = args.steps
     preset = default_preset(args.preset)
-    return make_config(envs.resolve_name(args.task), preset, obs_mode=args.obs, **overrides)
+    task = envs.resolve_name(args.task)
+    obs = args.obs
+    if args.algo in PIXEL_ALGOS:
+        if obs not in (None, "pixels"):
+            parser_error(f"--algo {args.algo} trains its encoder online from the raw frames: "
+                         f"it needs --obs pixels (its default), not --obs {obs}")
+        obs = "pixels"
+    if obs is None:
+        obs = "state" if task in STATE_DEFAULT_TASKS else "slots"
+    if "algo" in overrides and overrides["algo"] != args.algo:
+        parser_error("give the agent with --algo, not --set algo=...")
+    return make_config(task, preset, obs_mode=obs, algo=args.algo, **overrides)
+
+
+def find_or_pretrain_slate(config: TrainConfig, slate_overrides: list[str] = ()) -> str:
+    """The SLATE run folder for ``config.task`` (:func:`roca_jax.pretrain.find_checkpoint`);
+    when there is none, pre-train one first with ``config.slate_preset`` (said aloud), into
+    ``checkpoints/slate/<Task>`` (resuming an interrupted run found there). ``slate_overrides``:
+    ``FIELD=VALUE`` items passed to the pre-training as ``--set``."""
+    from roca_jax import pretrain
+
+    try:
+        return pretrain.find_checkpoint(config.task, config.slate_preset)
+    except FileNotFoundError:
+        pass
+    run_dir = pretrain.default_run_dir(config.task, config.slate_preset)
+    print(f"no pre-trained SLATE for {config.task} (looked in "
+          f"{', '.join(pretrain.checkpoint_candidates(config.task, config.slate_preset))}): "
+          f"pre-training one first "
+          f"with the '{config.slate_preset}' preset into {run_dir}, then training ROCA",
+          flush=True)
+    argv = ["--task", config.task, "--preset", config.slate_preset, "--run-dir", run_dir]
+    for item in slate_overrides:
+        argv += ["--set", item]
+    ckpts = os.path.join(run_dir, "checkpoints")
+    if os.path.isdir(ckpts) and any(name.isdigit() for name in os.listdir(ckpts)):
+        argv.append("--resume")
+    elif os.path.exists(os.path.join(run_dir, "config.json")):
+        argv.append("--overwrite")  # an earlier attempt that never reached a checkpoint
+    pretrain.main(argv)
+    return pretrain.find_checkpoint(config.task, config.slate_preset)
 
 
 def parse_sweep(items: list[str], parser_error) -> dict[str, list]:
@@ -114,6 +201,8 @@ def sweep_members(config: TrainConfig, sweep: dict[str, list], num_seeds: int, f
 
 def _finite_metrics(metrics) -> str | None:
     for name in LOSS_METRICS + ("alpha",):
+        if name not in metrics:  # e.g. direct-Q ALGOs have no world-model losses
+            continue
         values = np.asarray(metrics[name])
         if not np.isfinite(values).all():
             return f"{name} (seeds {np.flatnonzero(~np.isfinite(values)).tolist()})"
@@ -126,8 +215,26 @@ def _params_finite(train_state):
     return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
 
 
+def default_run_dir(config: TrainConfig, preset_tag: str, num_seeds: int) -> str:
+    """``runs/<task>-<preset>-<obs>-s<seeds>``, with ``-<algo>`` before ``-s`` for an ALGO
+    other than roca."""
+    algo = "" if config.algo == "roca" else f"-{config.algo}"
+    return os.path.join(
+        "runs", f"{config.task.lower()}-{preset_tag}-{config.obs_mode}{algo}-s{num_seeds}")
+
+
+def algo_title(config: TrainConfig) -> str:
+    if config.algo == "roca":
+        return "ROCA" if config.obs_mode == "slots" else "ROCA:state"
+    return f"{config.algo} ({config.obs_mode})"
+
+
 def random_baseline(trainer, episodes: int = 100, seed: int = 0) -> float:
     env, params = trainer.env, trainer.env_params
+    return random_policy_return(env, params, episodes, seed)
+
+
+def random_policy_return(env, params, episodes: int = 100, seed: int = 0) -> float:
     out = jax.jit(lambda k: run_episodes(env, params, uniform_random_policy(env, params), k,
                                          episodes))(jax.random.key(seed))
     return float(np.mean(out["return"]))
@@ -143,6 +250,7 @@ def main(argv=None) -> dict:
 
     if args.seeds < 1:
         error(f"--seeds={args.seeds} must be at least 1")
+    slate_dir = args.slate_run_dir
     try:
         if args.resume:
             if args.run_dir is None or not os.path.exists(os.path.join(args.run_dir,
@@ -154,20 +262,37 @@ def main(argv=None) -> dict:
             config = TrainConfig.from_json(json.dumps(saved["config"]))
             num_seeds, first_seed = saved["seeds"], saved["first_seed"]
             sweep = saved.get("sweep", {})
+            slate_dir = saved.get("slate_run_dir") or slate_dir
             print(f"resuming {args.run_dir} with its saved config ({num_seeds} seeds)")
         else:
             config = build_config(args, error)
             num_seeds, first_seed = args.seeds, args.seed
             sweep = parse_sweep(args.sweep, error)
-        trainer = make_train(config)
-        member_configs, member_seeds, points = sweep_members(trainer.config, sweep, num_seeds,
+        # Everything checkable is checked before a SLATE is looked for (or pre-trained).
+        config, env, env_params = prepare(config)
+        if config.algo == "ocrl":
+            from roca_jax import ocrl_cli
+
+            if sweep:
+                error("--sweep is not supported with --algo ocrl")
+            return ocrl_cli.run(args, config, env, env_params, num_seeds, first_seed,
+                                slate_dir, error,
+                                saved if args.resume else None)
+        member_configs, member_seeds, points = sweep_members(config, sweep, num_seeds,
                                                              first_seed)
-    except ValueError as err:
+        encoder = None
+        if config.obs_mode == "slots":
+            if slate_dir is None:
+                slate_dir = find_or_pretrain_slate(config, args.slate_set)
+            encoder = SlateEncoder.from_run_dir(slate_dir)
+            print(f"SLATE encoder: {slate_dir} ({encoder.num_slots} slots x "
+                  f"{encoder.slot_dim}, resolution {encoder.config.resolution})")
+        trainer = make_train(config, encoder=encoder, env=(env, env_params))
+    except (ValueError, FileNotFoundError) as err:
         error(str(err))
     config = trainer.config
     preset_tag = args.preset or ("quick" if jax.default_backend() == "cpu" else "paper")
-    run_dir = args.run_dir or os.path.join(
-        "runs", f"{config.task.lower()}-{preset_tag}-{config.obs_mode}-s{num_seeds}")
+    run_dir = args.run_dir or default_run_dir(config, preset_tag, num_seeds)
     os.makedirs(run_dir, exist_ok=True)
 
     members = len(member_seeds)
@@ -203,6 +328,8 @@ def main(argv=None) -> dict:
         with open(os.path.join(run_dir, "config.json"), "w") as f:
             json.dump({"config": json.loads(config.to_json()), "seeds": num_seeds,
                        "first_seed": first_seed, "sweep": sweep,
+                       "slate_run_dir": None if slate_dir is None else os.path.abspath(
+                           slate_dir),
                        "device": jax.devices()[0].device_kind}, f, indent=2)
         log.truncate(-1)
     jax.block_until_ready(runner)
@@ -239,8 +366,14 @@ def main(argv=None) -> dict:
         print(f"[{bar}] {int(metrics['env_steps'][0]):>9,} steps  "
               f"{steps_per_chunk / seconds:>9,.0f} steps/s", flush=True)
         for label, index in point_members.items():
+            unseen = ""
+            if "eval_success_unseen" in metrics:
+                u = metrics["eval_success_unseen"][index]
+                unseen = f"  unseen colours {u.mean():.3f} +- {u.std():.3f}"
+            success = metrics["eval_success"][index]
             print(f"    {label + ': ' if label else ''}eval return {ret[index].mean():+.3f} +- "
-                  f"{ret[index].std():.3f}  sampled "
+                  f"{ret[index].std():.3f}  success {success.mean():.3f} +- "
+                  f"{success.std():.3f}{unseen}  sampled "
                   f"{metrics['eval_return_sampled'][index].mean():+.3f}  train return "
                   f"{metrics['train_return'][index].mean():+.3f}  alpha "
                   f"{metrics['alpha'][index].mean():.4f}", flush=True)
@@ -253,12 +386,19 @@ def main(argv=None) -> dict:
     baseline = random_baseline(trainer)
     rows = log.rows()
     plot_curve(rows, os.path.join(run_dir, "eval_curve.png"),
-               f"ROCA:{config.obs_mode} {config.task} ({num_seeds} seeds)", baseline,
+               f"{algo_title(config)} {config.task} ({num_seeds} seeds)", baseline,
                swept=list(sweep))
-    final = np.array([r["eval_return"] for r in rows if r["chunk"] == config.num_evals])
-    summary = {"task": config.task, "final_eval_return_mean": float(np.mean(final)),
+    last = [r for r in rows if r["chunk"] == config.num_evals]
+    final = np.array([r["eval_return"] for r in last])
+    summary = {"task": config.task, "obs_mode": config.obs_mode, "algo": config.algo,
+               "final_eval_return_mean": float(np.mean(final)),
                "final_eval_return_std": float(np.std(final)), "random_policy_return": baseline,
                "run_dir": run_dir}
+    for name in ("eval_success", "eval_success_unseen"):
+        if all(name in r for r in last):
+            values = np.array([r[name] for r in last])
+            summary[f"final_{name}_mean"] = float(values.mean())
+            summary[f"final_{name}_std"] = float(values.std())
     if sweep:
         summary["points"] = {label: {"final_eval_return_mean": float(final[index].mean()),
                                      "final_eval_return_std": float(final[index].std())}
@@ -267,6 +407,15 @@ def main(argv=None) -> dict:
         print(f"final evaluation return {label + ': ' if label else ''}"
               f"{final[index].mean():+.3f} +- {final[index].std():.3f} over {num_seeds} "
               f"seed(s); uniform random policy {baseline:+.3f}")
+    if "final_eval_success_mean" in summary:
+        line = (f"final success rate {summary['final_eval_success_mean']:.3f} +- "
+                f"{summary['final_eval_success_std']:.3f}")
+        if "final_eval_success_unseen_mean" in summary:
+            line += (f"; with unseen distractor colours "
+                     f"{summary['final_eval_success_unseen_mean']:.3f} +- "
+                     f"{summary['final_eval_success_unseen_std']:.3f} "
+                     f"({config.unseen_eval_episodes} episodes per seed)")
+        print(line)
     return summary
 
 

@@ -3,22 +3,48 @@
 Host-side setup (environment, shapes, networks, optimizers) happens once in
 :func:`make_train`; what it returns is pure JAX:
 
-* ``trainer.init(key, config) -> RunnerState``: networks, buffer, environments, and the
-  uniform-random prefill of the replay buffer;
+* ``trainer.init(key, config) -> RunnerState``: networks, buffer, environments
+  (``trainer.start``), and the uniform-random prefill of the replay buffer
+  (``trainer.prefill``);
+* ``trainer.train_step(runner, config) -> (runner, (metrics, episode counts))``: one
+  vectorised environment step (act, step, encode, store) and ``updates_per_step`` updates;
 * ``trainer.run_chunk(runner, config) -> (runner, metrics)``: ``config.iters_per_eval``
-  vectorised environment steps, each followed by ``updates_per_step`` updates, then a greedy
-  evaluation over ``eval_episodes`` episodes;
+  train steps, then an evaluation over ``eval_episodes`` episodes (``trainer.evaluate``);
 * ``trainer.train(key, config) -> (runner, metrics)``: ``init`` then ``num_evals`` chunks in
   one ``lax.scan``. ``jax.jit(jax.vmap(trainer.train))(keys, stacked_config)`` runs seeds (and
   per-seed numeric hyperparameters, see ``config.stack_configs``) as one program.
 
-Observation encoders: ``obs_mode="state"`` reads the environment's ground-truth object vectors
-(``env.object_features``) as slots -- the paper's ROCA:state. Encoders receive the previous
-slots too, the hook SLATE's slot pre-initialisation needs.
+Observation encoders (``config.obs_mode``):
+
+* ``"state"`` reads the environment's ground-truth object vectors (``env.object_features``) as
+  slots -- the paper's ROCA:state;
+* ``"slots"`` reads pixels through the frozen pre-trained SLATE (``roca_jax.slate``), the
+  paper's ROCA. Every step encodes the parallel environments' frames (their observations,
+  which are ``env.render``'s images) with slot attention started from each environment's
+  slots of the previous step (slot pre-initialisation), and from SLATE's random
+  initialisation ``mu + exp(log_sigma) * N(0, 1)`` (:meth:`Trainer.fresh_slots`) in
+  environments that were just reset. The fresh draws come from the step's key, threaded
+  through the scan carry, so a run is a pure function of its seed. SLATE's parameters are
+  constants of the compiled program: no optimizer sees them and no gradient reaches them.
+
+Agents (``config.algo``): ROCA and the SAC-based comparison systems share this loop; see
+``make_algo_models`` (networks), :meth:`Trainer.update` (the losses; ``_update_direct_q`` for
+critics that predict Q directly) and :meth:`Trainer.policy_params` / :meth:`Trainer.act`
+(acting through the ALGO's encoder and actor). ``obs_mode="pixels"`` (``sac_cnn``,
+``roca_cswm``) stores the raw uint8 frames as observations; their online encoder's
+parameters (and C-SWM's BatchNorm averages, ``TrainState.extra``) are part of the train state,
+so checkpoints and ``--resume`` carry them.
 
 Episode ends: a termination stores ``terminated=1`` (no bootstrap); a truncation stores 0 and the
-*final* state's slots as ``next_obs`` (from ``info["final_state"]``), so it bootstraps from the
-real last observation and the world model never pairs a state with the next episode's.
+*final* observation's slots as ``next_obs`` (from ``info["final_state"]`` /
+``info["final_observation"]``), so it bootstraps from the real last observation and the world
+model never pairs a state with the next episode's. In slots mode the final frame's slots are
+pre-initialised from the previous step's too, and the next episode's first frame is encoded
+separately from fresh slots (both frames in one batch of ``2 x num_envs``).
+
+Actions: discrete tasks sample the categorical policy (greedy evaluation: its most probable
+action); continuous tasks (Object Reaching) the tanh-squashed Gaussian (greedy evaluation:
+``tanh(mean)``), stored in the buffer as float32 vectors.
 """
 
 from __future__ import annotations
@@ -33,8 +59,11 @@ import optax
 from flax import struct
 
 import envs
+from roca_jax import encoders as enc_lib
+from roca_jax import mlp_models, sparse
+from roca_jax import slate as slate_lib
 from roca_jax.config import TrainConfig
-from roca_jax.evaluation import run_episodes
+from roca_jax.evaluation import run_encoded_episodes, run_episodes, unseen_distractor_colors
 from roca_jax.losses import (
     Models,
     Transition,
@@ -45,6 +74,7 @@ from roca_jax.losses import (
     temperature_loss,
     world_model_loss,
 )
+from roca_jax.networks import deterministic_action, sample_tanh_gaussian
 from roca_jax.replay import BufferState, ReplayBuffer
 
 Params = Any
@@ -63,6 +93,21 @@ class TrainState:
     opt_actor: Any
     opt_alpha: Any
     updates: jax.Array
+    #: State an ALGO keeps beyond its parameters: ``roca_cswm``'s BatchNorm running
+    #: averages; None (no leaves) otherwise.
+    extra: Any = None
+
+
+@struct.dataclass
+class FrameTransition:
+    """A replay row with the raw frames beside the slots (``config.store_frames``):
+    ``frames`` is the uint8 ``[H, W, 3]`` image ``transition.obs`` was encoded from,
+    ``next_frames`` that of ``transition.next_obs`` (the finished episode's last frame at an
+    episode end)."""
+
+    transition: Transition
+    frames: jax.Array
+    next_frames: jax.Array
 
 
 @struct.dataclass
@@ -73,6 +118,9 @@ class RunnerState:
     slots: jax.Array  # [num_envs, K, D], the current observation's slots
     key: jax.Array
     env_steps: jax.Array
+    #: ``[num_envs, H, W, 3]`` uint8, the current observations, kept only with
+    #: ``config.store_frames`` (else None).
+    frames: jax.Array | None = None
 
 
 def _adam(learning_rate=0.0):
@@ -86,6 +134,19 @@ def polyak(target: Params, online: Params, tau) -> Params:
     return jax.tree.map(lambda t, o: (1.0 - tau) * t + tau * o, target, online)
 
 
+#: ALGOs whose critic predicts ``Q(z, a)`` directly (``roca_jax.mlp_models``): no world model,
+#: critic / actor / temperature optimisers (``TrainState.wm`` is an empty dict).
+DIRECT_Q_ALGOS = ("sac_slate", "sac_gnn_slate", "sac_cnn")
+#: ALGOs with ROCA's GNN models (switches from the config).
+GNN_ALGOS = ("roca", "roca_no_tuning", "roca_no_action_edge", "roca_no_action_node",
+             "roca_cswm")
+
+
+def _rows(mask: jax.Array, like: jax.Array) -> jax.Array:
+    """``mask [n]`` shaped to broadcast against ``like [n, ...]``."""
+    return mask.reshape(mask.shape + (1,) * (like.ndim - 1))
+
+
 @dataclasses.dataclass(frozen=True)
 class Trainer:
     config: TrainConfig
@@ -95,43 +156,155 @@ class Trainer:
     buffer: ReplayBuffer
     num_slots: int
     slot_dim: int
+    #: The frozen SLATE of slots mode (None in state mode).
+    encoder: slate_lib.SlateEncoder | None = None
+    #: ``obs_mode="pixels"``: the encoder trained online (``sac_cnn``: ``DQNEncoder``,
+    #: ``roca_cswm``: ``CSWMEncoder``), and the frames' ``[H, W, 3]`` shape.
+    pixel_encoder: Any = None
+    frame_shape: tuple = ()
+
+    @property
+    def pixels(self) -> bool:
+        """Whether observations are read through SLATE (``obs_mode="slots"``)."""
+        return self.config.obs_mode == "slots"
+
+    @property
+    def raw_pixels(self) -> bool:
+        """Whether the observations are the raw frames (``obs_mode="pixels"``): the buffer
+        holds uint8 frames and the ALGO's online encoder reads them at acting and update."""
+        return self.config.obs_mode == "pixels"
+
+    @property
+    def algo(self) -> str:
+        return self.config.algo
+
+    @property
+    def direct_q(self) -> bool:
+        return self.algo in DIRECT_Q_ALGOS
 
     # ----------------------------------------------------------- encoding
-    def encode(self, env_state, prev_slots=None) -> jax.Array:
-        """Slots ``[num_envs, K, D]`` of a batch of environment states."""
-        del prev_slots  # state features need no slot pre-initialisation
+    def state_slots(self, env_state) -> jax.Array:
+        """Ground-truth object vectors ``[n, K, D]`` of a batch of states (state mode)."""
         return jax.vmap(self.env.object_features, in_axes=(0, None))(env_state, self.env_params)
 
+    def _slate_params(self):
+        # Only the encoder part: all ``slate.encode`` reads. Frozen: a constant of the program.
+        return jax.lax.stop_gradient(
+            {"params": {"encoder": self.encoder.params["params"]["encoder"]}})
+
+    def fresh_slots(self, key, n: int) -> jax.Array:
+        """SLATE's random slot initialisation ``mu + exp(log_sigma) * N(0, 1)``:
+        ``[n, K, D]`` from ``key``."""
+        p = self._slate_params()["params"]["encoder"]
+        noise = jax.random.normal(key, (n, self.num_slots, self.slot_dim))
+        return p["slot_mu"] + jnp.exp(p["slot_log_sigma"]) * noise
+
+    def encode_frames(self, frames, init_slots) -> jax.Array:
+        """Slots ``[n, K, D]`` of uint8 frames ``[n, H, W, 3]``, slot attention started from
+        ``init_slots [n, K, D]`` (deterministic)."""
+        c = self.encoder.config
+        return jax.lax.stop_gradient(
+            slate_lib.encode(self._slate_params(), frames, None, init_slots, config=c))
+
+    def observe(self, key, frames, prev_slots=None, reset=None) -> jax.Array:
+        """Slots of ``frames [n, H, W, 3]`` with slot attention started from ``prev_slots
+        [n, K, D]`` (slot pre-initialisation), except where ``reset [n]`` (bool) is True, and
+        everywhere when ``prev_slots`` is None: there from :meth:`fresh_slots` of ``key``."""
+        if prev_slots is None:
+            init = self.fresh_slots(key, frames.shape[0])
+        elif reset is None:
+            init = prev_slots
+        else:
+            fresh = self.fresh_slots(key, frames.shape[0])
+            init = jnp.where(_rows(reset, fresh), fresh, prev_slots)
+        return self.encode_frames(frames, init)
+
     # ------------------------------------------------------------- acting
+    def policy_params(self, ts: TrainState):
+        """What :meth:`act` needs from a train state: the actor's params, with the online
+        encoder's for the raw-pixel ALGOs."""
+        if self.algo == "sac_cnn":
+            return {"actor": ts.actor, "encoder": ts.values["encoder"]}
+        if self.algo == "roca_cswm":
+            return {"actor": ts.actor, "encoder": ts.wm["encoder"], "batch_stats": ts.extra}
+        return ts.actor
+
+    def encode_pixels(self, policy_params, frames) -> jax.Array:
+        """Raw-pixel ALGOs: the online encoder's (inference-mode) slots ``[..., K, D]`` of
+        uint8 frames ``[..., H, W, 3]`` (``sac_cnn``: its features as one slot)."""
+        p = jax.lax.stop_gradient(policy_params)
+        if self.algo == "sac_cnn":
+            return enc_lib.as_slot(self.pixel_encoder.apply(p["encoder"], frames))
+        return enc_lib.cswm_encode(self.pixel_encoder, p["encoder"], p["batch_stats"], frames)
+
     def act(self, actor_params, slots, key, greedy=False):
-        logits = self.models.actor.apply(actor_params, slots)
+        """Actions for slots ``[..., K, D]``: ``[...]`` int32 (discrete) or ``[..., A]``
+        float32 in [-1, 1] (continuous). ``greedy``: the most probable action, or
+        ``tanh(mean)``. ``actor_params``: :meth:`policy_params`; for the raw-pixel ALGOs
+        ``slots`` are frames, encoded first."""
+        if self.raw_pixels:
+            slots = self.encode_pixels(actor_params, slots)
+            actor_params = actor_params["actor"]
+        if self.models.discrete:
+            logits = self.models.actor.apply(actor_params, slots)
+            if greedy:
+                return jnp.argmax(logits, axis=-1)
+            return jax.random.categorical(key, logits)
+        mean, log_std = self.models.actor.apply(actor_params, slots)
         if greedy:
-            return jnp.argmax(logits, axis=-1)
-        return jax.random.categorical(key, logits)
+            return deterministic_action(mean)
+        return sample_tanh_gaussian(mean, log_std, key)[0]
 
     def target_entropy(self, config):
-        return config.target_entropy_coef * math.log(self.models.action_size)
+        """``target_entropy_coef x log|A|`` (discrete) or ``target_entropy`` (continuous)."""
+        if self.models.discrete:
+            return config.target_entropy_coef * math.log(self.models.action_size)
+        return config.target_entropy
 
     # ------------------------------------------------------------- update
     def update(self, ts: TrainState, buffer_state: BufferState, key, config) -> tuple:
         m, shared = self.models, self.config.shared_world_model
         k_sample, k_critic, k_actor, k_alpha = jax.random.split(key, 4)
         batch = self.buffer.sample(buffer_state, k_sample)
+        if isinstance(batch, FrameTransition):
+            batch = batch.transition
+        if self.direct_q:
+            return self._update_direct_q(ts, batch, k_critic, k_actor, k_alpha, config)
+        wm_loss_fn, critic_loss_fn, actor_loss_fn = world_model_loss, critic_loss, actor_loss
+        if self.algo == "roca_sparse_srics":
+            wm_loss_fn = sparse.srics_world_model_loss
+            critic_loss_fn, actor_loss_fn = sparse.srics_critic_loss, sparse.srics_actor_loss
+        if self.algo == "sac_wm_slate":
+            # The monolithic world model predicts the pooled next state: pooled targets.
+            batch = mlp_models.pool_batch(batch)
 
-        (_, wm_metrics), grads = jax.value_and_grad(world_model_loss, has_aux=True)(
-            ts.wm, batch, m, config.beta_transition, config.beta_reward, shared
-        )
-        upd, opt_wm = _adam().update(grads, ts.opt_wm, ts.wm)
-        wm = optax.apply_updates(ts.wm, upd)
+        extra = ts.extra
+        if self.algo == "roca_cswm":
+            # The encoder learns through the contrastive world-model loss only; the other
+            # losses read its inference-mode slots of the frames, detached.
+            (_, (wm_metrics, extra)), grads = jax.value_and_grad(
+                enc_lib.cswm_world_model_loss, has_aux=True)(
+                ts.wm, ts.extra, batch, jax.random.fold_in(k_sample, 1), self.pixel_encoder,
+                m, config.beta_transition, config.beta_reward)
+            upd, opt_wm = _adam().update(grads, ts.opt_wm, ts.wm)
+            wm_all = optax.apply_updates(ts.wm, upd)
+            batch = enc_lib.cswm_slots_batch(self.pixel_encoder, wm_all, extra, batch)
+            wm = {"transition": wm_all["transition"], "reward": wm_all["reward"]}
+        else:
+            (_, wm_metrics), grads = jax.value_and_grad(wm_loss_fn, has_aux=True)(
+                ts.wm, batch, m, config.beta_transition, config.beta_reward, shared
+            )
+            upd, opt_wm = _adam().update(grads, ts.opt_wm, ts.wm)
+            wm = wm_all = optax.apply_updates(ts.wm, upd)
 
-        (_, critic_metrics), grads = jax.value_and_grad(critic_loss, has_aux=True)(
+        (_, critic_metrics), grads = jax.value_and_grad(critic_loss_fn, has_aux=True)(
             ts.values, ts.target_values, wm, ts.actor, ts.log_alpha, batch, k_critic, m,
             config.gamma, shared, ts.target_wm,
         )
         upd, opt_values = _adam().update(grads, ts.opt_values, ts.values)
         values = optax.apply_updates(ts.values, upd)
 
-        (_, actor_metrics), grads = jax.value_and_grad(actor_loss, has_aux=True)(
+        (_, actor_metrics), grads = jax.value_and_grad(actor_loss_fn, has_aux=True)(
             ts.actor, values, wm, ts.log_alpha, batch, k_actor, m, config.gamma, shared
         )
         upd, opt_actor = _adam().update(grads, ts.opt_actor, ts.actor)
@@ -144,37 +317,107 @@ class Trainer:
         log_alpha = optax.apply_updates(ts.log_alpha, upd)
 
         ts = ts.replace(
-            wm=wm, values=values, actor=actor, log_alpha=log_alpha,
+            wm=wm_all, values=values, actor=actor, log_alpha=log_alpha,
             target_values=polyak(ts.target_values, values, config.tau),
             target_wm=polyak(ts.target_wm, wm, config.tau) if not shared else ts.target_wm,
             opt_wm=opt_wm, opt_values=opt_values, opt_actor=opt_actor, opt_alpha=opt_alpha,
-            updates=ts.updates + 1,
+            updates=ts.updates + 1, extra=extra,
         )
         return ts, {**wm_metrics, **critic_metrics, **actor_metrics, **alpha_metrics}
 
+    def _update_direct_q(self, ts: TrainState, batch, k_critic, k_actor, k_alpha, config):
+        """One update of a direct-Q ALGO (``DIRECT_Q_ALGOS``): both critics (with SAC-CNN's
+        encoder, trained by this loss only), the actor, the temperature; Polyak targets of
+        the critics (and of SAC-CNN's encoder, at the same ``tau``)."""
+        m = self.models
+        if self.algo == "sac_cnn":
+            (_, critic_metrics), grads = jax.value_and_grad(
+                enc_lib.sac_cnn_critic_loss, has_aux=True)(
+                ts.values, ts.target_values, ts.actor, ts.log_alpha, batch, k_critic, m,
+                self.pixel_encoder, config.gamma)
+        else:
+            (_, critic_metrics), grads = jax.value_and_grad(
+                mlp_models.direct_critic_loss, has_aux=True)(
+                ts.values, ts.target_values, ts.actor, ts.log_alpha, batch, k_critic, m,
+                config.gamma)
+        upd, opt_values = _adam().update(grads, ts.opt_values, ts.values)
+        values = optax.apply_updates(ts.values, upd)
+        if self.algo == "sac_cnn":
+            batch = enc_lib.encode_batch(self.pixel_encoder, values["encoder"], batch)
+            q_params = values["q"]
+        else:
+            q_params = values
+
+        (_, actor_metrics), grads = jax.value_and_grad(
+            mlp_models.direct_actor_loss, has_aux=True)(
+            ts.actor, q_params, ts.log_alpha, batch, k_actor, m)
+        upd, opt_actor = _adam().update(grads, ts.opt_actor, ts.actor)
+        actor = optax.apply_updates(ts.actor, upd)
+
+        (_, alpha_metrics), grads = jax.value_and_grad(temperature_loss, has_aux=True)(
+            ts.log_alpha, actor, batch, k_alpha, m, self.target_entropy(config)
+        )
+        upd, opt_alpha = _adam().update(grads, ts.opt_alpha, ts.log_alpha)
+        log_alpha = optax.apply_updates(ts.log_alpha, upd)
+        ts = ts.replace(
+            values=values, actor=actor, log_alpha=log_alpha,
+            target_values=polyak(ts.target_values, values, config.tau),
+            opt_values=opt_values, opt_actor=opt_actor, opt_alpha=opt_alpha,
+            updates=ts.updates + 1,
+        )
+        return ts, {**critic_metrics, **actor_metrics, **alpha_metrics}
+
     # --------------------------------------------------------- env stepping
+    def _action_for_storage(self, actions):
+        return actions.astype(jnp.int32 if self.models.discrete else jnp.float32)
+
     def env_step(self, runner: RunnerState, actions, key):
+        """Step every environment, encode, store the transitions. Returns ``(runner,
+        episode)``; ``episode`` holds the counts of finished episodes (``episodes``), their
+        returns (``return_sum``) and successes (``success_sum``), and ``done [num_envs]``."""
         n = self.config.num_envs
+        if self.pixels:
+            key, k_fresh = jax.random.split(key)
         step = jax.vmap(self.env.step, in_axes=(0, 0, 0, None))
-        _, env_state, reward, terminated, truncated, info = step(
+        obs, env_state, reward, terminated, truncated, info = step(
             jax.random.split(key, n), runner.env_state, actions, self.env_params
         )
-        final_slots = self.encode(info["final_state"], runner.slots)
+        done = info["done"]
+        if self.pixels:
+            # One batch: the finished step's frames (slots of t as the start) and the frames
+            # after the auto-reset (fresh slots where an episode began, else the same start).
+            fresh = self.fresh_slots(k_fresh, n)
+            start = jnp.where(_rows(done, fresh), fresh, runner.slots)
+            both = self.encode_frames(
+                jnp.concatenate([info["final_observation"], obs]),
+                jnp.concatenate([runner.slots, start]),
+            )
+            final_slots = both[:n]
+            slots = jnp.where(_rows(done, final_slots), both[n:], final_slots)
+        elif self.raw_pixels:  # the frames are the observations
+            final_slots, slots = info["final_observation"], obs
+        else:
+            final_slots = self.state_slots(info["final_state"])
+            slots = self.state_slots(env_state)
         transition = Transition(
             obs=runner.slots,
-            action=actions.astype(jnp.int32),
+            action=self._action_for_storage(actions),
             reward=reward,
             next_obs=final_slots,
             terminated=terminated.astype(jnp.float32),
         )
+        if self.config.store_frames:
+            transition = FrameTransition(transition, runner.frames, info["final_observation"])
         buffer = self.buffer.add(runner.buffer, transition)
-        done = info["done"]
-        slots = self.encode(env_state, final_slots)
         runner = runner.replace(env_state=env_state, buffer=buffer, slots=slots,
-                                env_steps=runner.env_steps + n)
+                                env_steps=runner.env_steps + n,
+                                frames=obs if self.config.store_frames else None)
+        success = info.get("is_success", jnp.zeros_like(done))
         episode = {
             "episodes": jnp.sum(done),
             "return_sum": jnp.sum(jnp.where(done, info["episode_return"], 0.0)),
+            "success_sum": jnp.sum(done & success),
+            "done": done,
         }
         return runner, episode
 
@@ -182,10 +425,23 @@ class Trainer:
     def init_train_state(self, key, config: TrainConfig) -> TrainState:
         """Networks, targets (copies of the online networks) and the four optimizers."""
         example = jnp.zeros((1, self.num_slots, self.slot_dim))
-        wm, values, actor = init_params(self.models, key, example,
-                                        self.config.shared_world_model)
+        frames = jnp.zeros((1, *self.frame_shape), jnp.uint8)
+        extra = None
+        if self.algo == "sac_cnn":
+            values, actor = enc_lib.init_sac_cnn_params(self.models, self.pixel_encoder, key,
+                                                        frames)
+            wm = {}
+        elif self.direct_q:
+            values, actor = mlp_models.init_q_params(self.models, key, example)
+            wm = {}
+        elif self.algo == "roca_cswm":
+            wm, extra, values, actor = enc_lib.init_cswm_params(self.pixel_encoder,
+                                                                self.models, key, frames)
+        else:
+            wm, values, actor = init_params(self.models, key, example,
+                                            self.config.shared_world_model)
         log_alpha = jnp.log(jnp.asarray(config.init_alpha, jnp.float32))
-        return TrainState(
+        return TrainState(extra=extra,
             wm=wm, values=values, target_values=values, target_wm=wm, actor=actor,
             log_alpha=log_alpha,
             opt_wm=_adam(config.lr_world_model).init(wm),
@@ -195,79 +451,147 @@ class Trainer:
             updates=jnp.zeros((), jnp.int32),
         )
 
-    def init(self, key, config: TrainConfig) -> RunnerState:
+    def example_transition(self, slots, frames=None):
+        """One replay row of the right shapes and dtypes (what the buffer is built from)."""
+        if self.models.discrete:
+            action = jnp.zeros((), jnp.int32)
+        else:
+            action = jnp.zeros((self.models.action_size,), jnp.float32)
+        tr = Transition(obs=slots[0], action=action, reward=jnp.zeros(()), next_obs=slots[0],
+                        terminated=jnp.zeros(()))
+        if self.config.store_frames:
+            tr = FrameTransition(tr, frames[0], frames[0])
+        return tr
+
+    def start(self, key, config: TrainConfig) -> tuple[RunnerState, jax.Array]:
+        """Networks, optimizers, an empty buffer, freshly reset environments and their first
+        slots: ``(runner, prefill_key)``, what :meth:`init` prefills from."""
         c = self.config
         k_params, k_env, k_prefill, key = jax.random.split(key, 4)
         ts = self.init_train_state(k_params, config)
-        _, env_state = jax.vmap(self.env.reset, in_axes=(0, None))(
+        obs, env_state = jax.vmap(self.env.reset, in_axes=(0, None))(
             jax.random.split(k_env, c.num_envs), self.env_params
         )
-        slots = self.encode(env_state)
-        example_tr = Transition(
-            obs=slots[0], action=jnp.zeros((), jnp.int32), reward=jnp.zeros(()),
-            next_obs=slots[0], terminated=jnp.zeros(()),
-        )
+        if self.pixels:
+            slots = self.observe(jax.random.fold_in(k_env, 1), obs)
+        elif self.raw_pixels:
+            slots = obs
+        else:
+            slots = self.state_slots(env_state)
         runner = RunnerState(
-            train=ts, env_state=env_state, buffer=self.buffer.init(example_tr), slots=slots,
+            train=ts, env_state=env_state,
+            buffer=self.buffer.init(self.example_transition(slots, obs)), slots=slots,
             key=key, env_steps=jnp.zeros((), jnp.int32),
+            frames=obs if c.store_frames else None,
         )
+        return runner, k_prefill
+
+    def prefill(self, runner: RunnerState, key) -> RunnerState:
+        """``prefill_iters`` vectorised steps of the uniform random policy into the buffer."""
+        c = self.config
         space = self.env.action_space(self.env_params)
 
-        def prefill(runner, k):
+        def body(runner, k):
             k_act, k_step = jax.random.split(k)
             actions = jax.vmap(space.sample)(jax.random.split(k_act, c.num_envs))
             runner, _ = self.env_step(runner, actions, k_step)
             return runner, None
 
-        runner, _ = jax.lax.scan(prefill, runner, jax.random.split(k_prefill, c.prefill_iters))
+        runner, _ = jax.lax.scan(body, runner, jax.random.split(key, c.prefill_iters))
         return runner
 
+    def init(self, key, config: TrainConfig) -> RunnerState:
+        """:meth:`start`, then :meth:`prefill`: the state training begins from."""
+        return self.prefill(*self.start(key, config))
+
     # ----------------------------------------------------------- training
-    def evaluate(self, actor_params, key):
-        """``eval_episodes`` episodes with the greedy policy (the actor's most probable action:
-        the headline ``eval_return``) and as many with actions sampled from the policy
-        (``eval_return_sampled``): a deterministic policy in a deterministic task can repeat a
-        blocked move for a whole episode, which the sampled one escapes."""
-        def policy(greedy):
+    def episodes(self, actor_params, key, num_episodes: int, greedy: bool, env_params=None):
+        """``num_episodes`` parallel episodes of the policy (per-episode ``return``,
+        ``length``, ``success``), observed as in training: ground-truth vectors, or SLATE
+        slots pre-initialised step to step from fresh slots at the start."""
+        env_params = self.env_params if env_params is None else env_params
+        steps = int(self.env_params.max_steps)
+        if self.raw_pixels:
+            def frames(k, obs, state, prev):
+                del k, state, prev
+                return obs
+
+            def act_frames(k, obs):
+                return self.act(actor_params, obs, k, greedy=greedy)
+
+            return run_encoded_episodes(self.env, env_params, frames, act_frames, key,
+                                        num_episodes, steps)
+        if not self.pixels:
             def act(k, obs, state):
                 del obs
-                z = self.env.object_features(state, self.env_params)
+                z = self.env.object_features(state, env_params)
                 return self.act(actor_params, z, k, greedy=greedy)
-            return act
 
+            return run_episodes(self.env, env_params, act, key, num_episodes, steps)
+
+        def observe(k, obs, state, prev):
+            del state
+            return self.observe(k, obs, prev)
+
+        def act(k, slots):
+            return self.act(actor_params, slots, k, greedy=greedy)
+
+        return run_encoded_episodes(self.env, env_params, observe, act, key, num_episodes,
+                                    steps)
+
+    def evaluate(self, actor_params, key):
+        """``eval_episodes`` episodes with the greedy policy (the actor's most probable action,
+        or ``tanh(mean)``: the headline ``eval_return`` and ``eval_success``) and as many with
+        actions sampled from the policy (``eval_return_sampled``): a deterministic policy in a
+        deterministic task can repeat a blocked move for a whole episode, which the sampled
+        one escapes. Object Reaching also plays ``unseen_eval_episodes`` greedy episodes with
+        distractor colours never seen in training (``eval_success_unseen``)."""
         k_greedy, k_sampled = jax.random.split(key)
-        n, steps = self.config.eval_episodes, int(self.env_params.max_steps)
-        out = run_episodes(self.env, self.env_params, policy(True), k_greedy, n, steps)
-        sampled = run_episodes(self.env, self.env_params, policy(False), k_sampled, n, steps)
-        return {"eval_return": out["return"].mean(), "eval_return_std": out["return"].std(),
-                "eval_success": out["success"].mean(),
-                "eval_return_sampled": sampled["return"].mean(),
-                "eval_success_sampled": sampled["success"].mean()}
+        n = self.config.eval_episodes
+        out = self.episodes(actor_params, k_greedy, n, True)
+        sampled = self.episodes(actor_params, k_sampled, n, False)
+        metrics = {"eval_return": out["return"].mean(), "eval_return_std": out["return"].std(),
+                   "eval_success": out["success"].mean(),
+                   "eval_return_sampled": sampled["return"].mean(),
+                   "eval_success_sampled": sampled["success"].mean()}
+        unseen = unseen_distractor_colors(self.env_params)
+        if unseen is not None and self.config.unseen_eval_episodes > 0:
+            params = self.env_params.replace(distractor_colors=unseen)
+            far = self.episodes(actor_params, jax.random.fold_in(key, 1),
+                                self.config.unseen_eval_episodes, True, params)
+            metrics.update(eval_return_unseen=far["return"].mean(),
+                           eval_success_unseen=far["success"].mean())
+        return metrics
+
+    def train_step(self, runner: RunnerState, config: TrainConfig):
+        """One step of training: act on the current slots, step every environment, encode,
+        store, then ``updates_per_step`` updates. Returns ``(runner, (update metrics averaged
+        over the updates, episode counts))``."""
+        key, k_act, k_step, k_upd = jax.random.split(runner.key, 4)
+        actions = self.act(self.policy_params(runner.train), runner.slots, k_act)
+        runner, episode = self.env_step(runner.replace(key=key), actions, k_step)
+        episode = {k: v for k, v in episode.items() if k != "done"}
+
+        def one_update(ts, k):
+            return self.update(ts, runner.buffer, k, config)
+
+        ts, metrics = jax.lax.scan(one_update, runner.train,
+                                   jax.random.split(k_upd, self.config.updates_per_step))
+        metrics = jax.tree.map(jnp.mean, metrics)
+        return runner.replace(train=ts), (metrics, episode)
 
     def run_chunk(self, runner: RunnerState, config: TrainConfig):
         c = self.config
-
-        def iteration(runner, _):
-            key, k_act, k_step, k_upd = jax.random.split(runner.key, 4)
-            actions = self.act(runner.train.actor, runner.slots, k_act)
-            runner, episode = self.env_step(runner.replace(key=key), actions, k_step)
-
-            def one_update(ts, k):
-                return self.update(ts, runner.buffer, k, config)
-
-            ts, metrics = jax.lax.scan(one_update, runner.train,
-                                       jax.random.split(k_upd, c.updates_per_step))
-            metrics = jax.tree.map(jnp.mean, metrics)
-            return runner.replace(train=ts), (metrics, episode)
-
-        runner, (metrics, episode) = jax.lax.scan(iteration, runner, None, c.iters_per_eval)
+        runner, (metrics, episode) = jax.lax.scan(
+            lambda r, _: self.train_step(r, config), runner, None, c.iters_per_eval)
         key, k_eval = jax.random.split(runner.key)
         runner = runner.replace(key=key)
         out = jax.tree.map(jnp.mean, metrics)
         episodes = jnp.sum(episode["episodes"])
         out["train_return"] = jnp.sum(episode["return_sum"]) / jnp.maximum(episodes, 1)
+        out["train_success"] = jnp.sum(episode["success_sum"]) / jnp.maximum(episodes, 1)
         out["train_episodes"] = episodes
-        out.update(self.evaluate(runner.train.actor, k_eval))
+        out.update(self.evaluate(self.policy_params(runner.train), k_eval))
         out["env_steps"] = runner.env_steps
         out["updates"] = runner.train.updates
         return runner, out
@@ -281,27 +605,107 @@ class Trainer:
         return jax.lax.scan(chunk, runner, None, self.config.num_evals)
 
 
-def make_train(config: TrainConfig) -> Trainer:
-    """Build the environment and networks for ``config`` (validated first, before any
-    compilation) and return the :class:`Trainer` with its pure functions."""
+def _discrete(env) -> bool:
+    return hasattr(env, "num_actions")
+
+
+def prepare(config: TrainConfig, env=None) -> tuple[TrainConfig, Any, Any]:
+    """``(config, env, env_params)``: the task resolved and built (or ``env``, an ``(env,
+    params)`` pair, used instead) and the config validated against it -- everything
+    :func:`make_train` checks before it needs a SLATE encoder. Raises ``ValueError`` naming
+    the bad value (and the allowed ones)."""
     name = envs.resolve_name(config.task)
-    env, env_params = envs.make(name)
-    discrete = hasattr(env, "num_actions")
-    if not discrete:
-        raise ValueError(f"task {name!r} has continuous actions, which the trainer does not "
-                         "support yet; discrete tasks: the Shapes2D family")
-    config = config.replace(task=name).validate(discrete)
+    config = config.replace(task=name).validate()  # before building anything
+    env, env_params = envs.make(name) if env is None else env
+    if config.obs_mode in ("slots", "pixels"):
+        space = env.observation_space(env_params)
+        if len(space.shape) != 3 or space.shape[-1] != 3 or space.dtype != jnp.uint8:
+            raise ValueError(f"obs_mode={config.obs_mode!r} needs uint8 [H, W, 3] "
+                             f"observations; task {name!r} observes {space.dtype} "
+                             f"{space.shape}")
+    return config, env, env_params
+
+
+def make_algo_models(config: TrainConfig, discrete: bool, action_size: int):
+    """The networks of ``config.algo``: ROCA's GNN models (with the action switches), the
+    sparse GNN models, or the ablations' MLP / direct-Q models."""
     dtype = jnp.bfloat16 if config.compute_dtype == "bfloat16" else None
-    models = make_models(
-        discrete, env.num_actions, hidden=config.hidden, num_layers=config.num_layers,
-        embed_dim=config.embed_dim, head_hidden=config.head_hidden,
-        action_in_edges=config.action_in_edges, action_in_nodes=config.action_in_nodes,
-        dtype=dtype,
-    )
-    _, example_state = env.reset(jax.random.key(0), env_params)
-    features = jax.eval_shape(env.object_features, example_state, env_params)
+    algo = config.algo
+    gnn = dict(hidden=config.hidden, num_layers=config.num_layers,
+               embed_dim=config.embed_dim, head_hidden=config.head_hidden,
+               action_in_edges=config.action_in_edges, action_in_nodes=config.action_in_nodes,
+               dtype=dtype)
+    mlp = dict(hidden=config.hidden, num_layers=config.num_layers, dtype=dtype)
+    if algo in GNN_ALGOS:
+        return make_models(discrete, action_size, **gnn)
+    if algo in ("roca_sparse_gnn", "roca_sparse_srics"):
+        return sparse.make_sparse_models(discrete, action_size,
+                                         sparsity=algo.removeprefix("roca_sparse_"), **gnn)
+    if algo == "sac_wm_slate":
+        return mlp_models.make_sac_wm_slate_models(discrete, action_size, **mlp)
+    if algo in ("sac_slate", "sac_cnn"):
+        return mlp_models.make_sac_slate_models(discrete, action_size, **mlp)
+    if algo == "sac_gnn_slate":
+        return mlp_models.make_sac_gnn_slate_models(discrete, action_size, **gnn)
+    if algo == "ocrl":
+        raise ValueError("algo='ocrl' is PPO, not a configuration of this SAC trainer: run "
+                         "it with `python -m roca_jax.train --algo ocrl` (roca_jax.ppo)")
+    raise ValueError(f"algo={algo!r} has no models in the trainer")
+
+
+def make_train(config: TrainConfig, *, encoder: slate_lib.SlateEncoder | None = None,
+               env=None) -> Trainer:
+    """Build the environment and networks for ``config`` (validated first, before any
+    compilation) and return the :class:`Trainer` with its pure functions.
+
+    ``encoder``: the frozen SLATE of ``obs_mode="slots"``; default: the pre-trained one found
+    by task name (``SlateEncoder.from_task``; ``FileNotFoundError`` when none exists -- the
+    command line pre-trains one then). Its sizes must match ``config.num_slots`` and
+    ``config.slot_size`` where those are non-zero. ``env``: an ``(env, params)`` pair to use
+    instead of ``envs.make(config.task)`` (e.g. smaller renders in tests)."""
+    config, env, env_params = prepare(config, env)
+    discrete = _discrete(env)
+    if discrete:
+        action_size = env.num_actions
+    else:
+        (action_size,) = env.action_space(env_params).shape
+    models = make_algo_models(config, discrete, action_size)
+    pixel_encoder, frame_shape = None, ()
+    if config.obs_mode == "slots":
+        if encoder is None:
+            encoder = slate_lib.SlateEncoder.from_task(config.task, config.slate_preset)
+        for field, have in (("num_slots", encoder.num_slots), ("slot_size", encoder.slot_dim)):
+            want = getattr(config, field)
+            if want and want != have:
+                raise ValueError(
+                    f"the SLATE encoder has {field}={have} but the config expects {want} (its "
+                    f"preset's sizes for {config.task}); pre-train a matching SLATE "
+                    f"(`make pretrain TASK={config.task} PRESET={config.slate_preset}`) or "
+                    f"accept the checkpoint's sizes with --set {field}=0")
+        num_slots, slot_dim = encoder.num_slots, encoder.slot_dim
+    elif config.obs_mode == "pixels":
+        encoder = None
+        frame_shape = tuple(env.observation_space(env_params).shape)
+        if config.algo == "sac_cnn":
+            if min(frame_shape[:2]) < 36:
+                raise ValueError(f"sac_cnn's DQN encoder needs frames of at least 36x36; "
+                                 f"{config.task} renders {frame_shape}")
+            pixel_encoder = enc_lib.DQNEncoder(features=config.embed_dim)
+            num_slots, slot_dim = 1, config.embed_dim
+        else:  # roca_cswm: K object slots (the config's, else one per object) of size D
+            _, example_state = env.reset(jax.random.key(0), env_params)
+            objects = jax.eval_shape(env.object_features, example_state, env_params).shape[0]
+            num_slots = config.num_slots or objects
+            slot_dim = config.slot_size or 64
+            pixel_encoder = enc_lib.CSWMEncoder(num_slots=num_slots, slot_dim=slot_dim)
+    else:
+        encoder = None
+        _, example_state = env.reset(jax.random.key(0), env_params)
+        features = jax.eval_shape(env.object_features, example_state, env_params)
+        num_slots, slot_dim = features.shape
     return Trainer(
         config=config, env=env, env_params=env_params, models=models,
         buffer=ReplayBuffer(config.buffer_size, config.batch_size),
-        num_slots=features.shape[0], slot_dim=features.shape[1],
+        num_slots=num_slots, slot_dim=slot_dim, encoder=encoder,
+        pixel_encoder=pixel_encoder, frame_shape=frame_shape,
     )

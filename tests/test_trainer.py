@@ -98,7 +98,11 @@ def test_polyak_moves_the_target_by_tau():
      ({"total_steps": 16}, "total_steps=16 leaves no learning"),
      ({"compute_dtype": "float16"}, "compute_dtype='float16' is not one of"),
      ({"tau": 1.5}, r"tau=1.5 must lie in \(0, 1\]"),
-     ({"num_envs": 0}, "num_envs=0 must be a positive integer")],
+     ({"num_envs": 0}, "num_envs=0 must be a positive integer"),
+     ({"obs_mode": "rgb"}, "obs_mode='rgb' is not one of 'state', 'slots', 'pixels'"),
+     ({"obs_mode": "pixels"}, r"obs_mode='pixels' \(raw frames\) is only for the ALGOs"),
+     ({"slate_preset": "fast"}, "slate_preset='fast' is not one of 'paper', 'quick'"),
+     ({"unseen_eval_episodes": -1}, "unseen_eval_episodes=-1 must be a non-negative")],
 )
 def test_contradictory_configs_are_rejected_before_compiling(overrides, message):
     with pytest.raises(ValueError, match=message):

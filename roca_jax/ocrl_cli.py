@@ -1,0 +1,173 @@
+"""``python -m roca_jax.train --algo ocrl``: the OCRL baseline (PPO over frozen slots,
+:mod:`roca_jax.ppo`) with the run folder of the SAC trainer.
+
+The PPO loop (``make_ppo_train``'s ``init`` and ``update``) runs in compiled chunks of
+``updates_per_eval`` PPO iterations, seeds vmapped; after each chunk a greedy evaluation
+(``eval_episodes`` episodes of the most probable action, or the clipped mean) and a sampled one,
+then a row per seed in ``metrics.jsonl``, an orbax checkpoint (``--resume`` continues from the
+newest) and at the end ``eval_curve.png``, as :mod:`roca_jax.train` writes them.
+
+Sizes from the :class:`roca_jax.config.TrainConfig`: ``num_envs``, ``total_steps`` (PPO
+iterations = ``total_steps // (num_envs * num_steps)``), ``eval_every`` (iterations between
+evaluations = ``max(1, eval_every // (num_envs * num_steps))``), ``eval_episodes``; the PPO
+hyperparameters are :class:`roca_jax.ppo.PPOConfig`'s (``--ppo-set FIELD=VALUE``). The
+observations: ``--obs state`` ground-truth object vectors, ``--obs slots`` the frozen SLATE
+(a fresh slot initialisation per frame).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from roca_jax import ppo
+from roca_jax.checkpoint import Checkpointer
+from roca_jax.cli import parse_overrides
+from roca_jax.evaluation import run_encoded_episodes
+from roca_jax.run_log import RunLog, plot_curve
+
+
+def make_ppo_config(config, overrides: dict) -> ppo.PPOConfig:
+    fields = {f.name for f in dataclasses.fields(ppo.PPOConfig)}
+    unknown = sorted(set(overrides) - fields)
+    if unknown:
+        raise ValueError(f"unknown PPOConfig fields {unknown}; known: {sorted(fields)}")
+    base = ppo.PPOConfig(num_envs=config.num_envs)
+    base = dataclasses.replace(base, **overrides)
+    per_update = base.num_envs * base.num_steps
+    num_updates = config.total_steps // per_update
+    if num_updates < 1:
+        raise ValueError(f"total_steps={config.total_steps} is less than one PPO rollout "
+                         f"(num_envs x num_steps = {per_update})")
+    return dataclasses.replace(base, num_updates=num_updates).validate()
+
+
+def schedule(config, ppo_config) -> tuple[int, int]:
+    """``(updates_per_eval, num_evals)``."""
+    per_eval = max(1, config.eval_every // (ppo_config.num_envs * ppo_config.num_steps))
+    return per_eval, max(1, ppo_config.num_updates // per_eval)
+
+
+def run(args, config, env, env_params, num_seeds, first_seed, slate_dir, error, saved=None):
+    """Train OCRL; returns the summary dict of :func:`roca_jax.train.main`."""
+    from roca_jax.train import default_run_dir, find_or_pretrain_slate, random_policy_return
+
+    overrides = saved["ppo_config"] if saved else parse_overrides(args.ppo_set, error)
+    ppo_config = make_ppo_config(config, overrides)
+    encoder = None
+    if config.obs_mode == "slots":
+        from roca_jax.slate import SlateEncoder
+
+        if slate_dir is None:
+            slate_dir = find_or_pretrain_slate(config, args.slate_set)
+        encoder = SlateEncoder.from_run_dir(slate_dir)
+        encode_fn = ppo.slate_encoder(encoder)
+    else:
+        encode_fn = ppo.state_encoder(env, env_params)
+    train = ppo.make_ppo_train(env, env_params, ppo_config, encode_fn)
+    init, update = train.functions()
+    model = train.model
+    space = env.action_space(env_params)
+    per_eval, num_evals = schedule(config, ppo_config)
+
+    def episodes(params, key, greedy):
+        def observe(k, obs, state, prev):
+            del prev
+            return encode_fn(obs, state, k)
+
+        def act(k, slots):
+            if greedy:
+                return ppo.greedy_action(model, params, slots, space)
+            policy, _ = model.apply(params, slots)
+            action = ppo._sample(policy, k, model.discrete)
+            return action if model.discrete else jnp.clip(action, space.low, space.high)
+
+        return run_encoded_episodes(env, env_params, observe, act, key, config.eval_episodes,
+                                    int(env_params.max_steps))
+
+    def chunk(runner):
+        runner, metrics = jax.lax.scan(update, runner, None, per_eval)
+        out = {k: jnp.mean(v) for k, v in metrics.items()
+               if k not in ("episode_return_sum", "episodes", "env_steps")}
+        episodes_done = jnp.sum(metrics["episodes"])
+        out["train_return"] = jnp.sum(metrics["episode_return_sum"]) / jnp.maximum(
+            episodes_done, 1)
+        out["train_episodes"] = episodes_done
+        k_greedy, k_sampled = jax.random.split(jax.random.fold_in(runner.key, 1))
+        greedy = episodes(runner.params, k_greedy, True)
+        sampled = episodes(runner.params, k_sampled, False)
+        out.update(eval_return=greedy["return"].mean(), eval_return_std=greedy["return"].std(),
+                   eval_success=greedy["success"].mean(),
+                   eval_return_sampled=sampled["return"].mean(),
+                   eval_success_sampled=sampled["success"].mean(),
+                   env_steps=runner.env_steps)
+        return runner, out
+
+    preset_tag = args.preset or ("quick" if jax.default_backend() == "cpu" else "paper")
+    run_dir = args.run_dir or default_run_dir(config, preset_tag, num_seeds)
+    os.makedirs(run_dir, exist_ok=True)
+    seeds = [first_seed + s for s in range(num_seeds)]
+    keys = jax.vmap(jax.random.key)(jnp.asarray(seeds))
+    ckpt = Checkpointer(os.path.join(run_dir, "checkpoints"))
+    log = RunLog(run_dir, num_seeds, [dict(seed=s) for s in seeds])
+    t0 = time.perf_counter()
+    runner = jax.jit(jax.vmap(init))(keys)
+    start = 0
+    if args.resume:
+        step = ckpt.latest_step()
+        if step is None:
+            error(f"no checkpoint in {ckpt.directory} to resume from")
+        runner = ckpt.restore(runner, step)
+        start = step
+        log.truncate(step)
+        print(f"restored checkpoint after evaluation {step} of {num_evals}")
+    else:
+        with open(os.path.join(run_dir, "config.json"), "w") as f:
+            json.dump({"config": json.loads(config.to_json()), "ppo_config": overrides,
+                       "ppo_config_resolved": {f.name: getattr(ppo_config, f.name)
+                                               for f in dataclasses.fields(ppo_config)},
+                       "seeds": num_seeds, "first_seed": first_seed, "sweep": {},
+                       "slate_run_dir": None if slate_dir is None else os.path.abspath(
+                           slate_dir),
+                       "device": jax.devices()[0].device_kind}, f, indent=2)
+        log.truncate(-1)
+    print(f"OCRL (PPO) on {config.task}: {num_seeds} seed(s), {ppo_config.num_updates} PPO "
+          f"iterations of {ppo_config.num_envs} envs x {ppo_config.num_steps} steps, an "
+          f"evaluation every {per_eval}; init {time.perf_counter() - t0:.1f}s; run folder "
+          f"{run_dir}")
+    step_chunk = jax.jit(jax.vmap(chunk))
+    stop = num_evals if args.stop_after is None else min(num_evals, start + args.stop_after)
+    for i in range(start, stop):
+        runner, metrics = step_chunk(runner)
+        metrics = jax.tree.map(np.asarray, metrics)
+        metrics["updates"] = np.full(num_seeds, (i + 1) * per_eval)
+        bad = [k for k, v in metrics.items() if not np.isfinite(v).all()]
+        if bad:
+            error(f"non-finite {', '.join(bad)} at evaluation {i + 1}")
+        log.write(i + 1, metrics)
+        ckpt.save(i + 1, runner)
+        ret = metrics["eval_return"]
+        print(f"    {int(metrics['env_steps'][0]):>9,} steps  eval return {ret.mean():+.3f} "
+              f"+- {ret.std():.3f}  train return {metrics['train_return'].mean():+.3f}",
+              flush=True)
+    log.close()
+    if stop < num_evals:
+        return {"run_dir": run_dir, "stopped_at": stop}
+    baseline = random_policy_return(env, env_params)
+    rows = log.rows()
+    plot_curve(rows, os.path.join(run_dir, "eval_curve.png"),
+               f"OCRL ({config.obs_mode}) {config.task} ({num_seeds} seeds)", baseline)
+    final = np.array([r["eval_return"] for r in rows if r["chunk"] == num_evals])
+    summary = {"task": config.task, "obs_mode": config.obs_mode, "algo": "ocrl",
+               "final_eval_return_mean": float(final.mean()),
+               "final_eval_return_std": float(final.std()),
+               "random_policy_return": baseline, "run_dir": run_dir}
+    print(f"final evaluation return {final.mean():+.3f} +- {final.std():.3f} over "
+          f"{num_seeds} seed(s); uniform random policy {baseline:+.3f}")
+    return summary
