@@ -1,7 +1,8 @@
 """ROCA update throughput at the paper's sizes, and whole-loop environment steps per second.
 
     python -m experiments.bench_updates [--seeds 1 8] [--dtypes float32 bfloat16]
-                                        [--out experiments/results/bench_updates_<device>.json]
+        [--loop | --loop-only] [--obs state slots] [--repeats 3]
+        [--out experiments/results/bench_updates_<device>.json]
 
 One update = world-model, critic (all-actions discrete target), actor and temperature steps
 on a replay batch, plus the Polyak targets: K=6 slots of 64 dims, 16 actions, batch 128,
@@ -9,7 +10,8 @@ hidden 512, three hidden layers (``--slots/--slot-dim/--actions/--batch`` change
 FLOPs per update come from XLA's cost analysis of the compiled update; the floor is those
 FLOPs over a measured large-matmul rate in the same dtype, and the table prints the ratio.
 The whole loop (``run_chunk``: act, step, store, update, evaluate) is timed on Navigation5x5
-with state observations and the paper preset.
+with the paper preset, on ground-truth object vectors (``--obs state``) and/or from pixels
+(``--obs slots``: render, frozen-SLATE encode, act, store, update).
 """
 
 from __future__ import annotations
@@ -78,14 +80,18 @@ def bench_updates(args, dtype_name: str, seeds: int, iters: int):
     return seconds, float(cost.get("flops", float("nan")))
 
 
-def bench_loop(seeds: int, dtype_name: str):
+def bench_loop(seeds: int, dtype_name: str, obs_mode: str = "state", repeats: int = 3):
+    """Environment steps per second of ``run_chunk`` (100 vectorised steps of 16 envs, one
+    update each, then the evaluation) with ``seeds`` vmapped. ``obs_mode="slots"`` renders
+    every frame and encodes it with the task's frozen SLATE (``pretrained/slate``)."""
     trainer = make_train(make_config("Navigation5x5", "paper", compute_dtype=dtype_name,
-                                     eval_every=1600, total_steps=10**6, buffer_size=100_000))
+                                     eval_every=1600, total_steps=10**6, buffer_size=100_000,
+                                     obs_mode=obs_mode))
     cfg = stack_configs([trainer.config] * seeds)
     keys = jax.vmap(jax.random.key)(jnp.arange(seeds))
     runner = jax.jit(jax.vmap(trainer.init))(keys, cfg)
     chunk = jax.jit(jax.vmap(trainer.run_chunk))
-    seconds = time_call(lambda r: chunk(r, cfg)[1]["env_steps"], runner, repeats=3)[1]
+    seconds = time_call(lambda r: chunk(r, cfg)[1]["env_steps"], runner, repeats=repeats)[1]
     return trainer.config.iters_per_eval * trainer.config.num_envs * seeds / seconds
 
 
@@ -99,6 +105,12 @@ def main(argv=None):
     parser.add_argument("--batch", type=int, default=128)
     parser.add_argument("--iters", type=int, default=20)
     parser.add_argument("--loop", action="store_true", help="also time the whole loop")
+    parser.add_argument("--loop-only", action="store_true",
+                        help="time only the whole loop (implies --loop)")
+    parser.add_argument("--obs", nargs="+", default=["state"], choices=["state", "slots"],
+                        help="observations of the whole-loop timing: ground-truth object "
+                        "vectors and/or frozen-SLATE slots from rendered frames")
+    parser.add_argument("--repeats", type=int, default=3, help="timed calls per loop figure")
     parser.add_argument("--out", default=None)
     args = parser.parse_args(argv)
     device = jax.devices()[0]
@@ -106,7 +118,7 @@ def main(argv=None):
     print(f"ROCA update at K={args.slots}, D={args.slot_dim}, |A|={args.actions}, batch "
           f"{args.batch}, hidden 512 on {kind}, jax {jax.__version__}")
     rows = []
-    for dtype_name in args.dtypes:
+    for dtype_name in ([] if args.loop_only else args.dtypes):
         rate = matmul_rate(jnp.bfloat16 if dtype_name == "bfloat16" else jnp.float32)
         for seeds in args.seeds:
             seconds, flops = bench_updates(args, dtype_name, seeds, args.iters)
@@ -122,12 +134,14 @@ def main(argv=None):
                   f"at {row['matmul_tflops']:.1f} TFLOP/s -> {row['ratio_to_floor']:.1f}x floor",
                   flush=True)
     loop = []
-    if args.loop:
-        for seeds in args.seeds:
-            rate = bench_loop(seeds, args.dtypes[-1])
-            loop.append({"seeds": seeds, "dtype": args.dtypes[-1], "env_steps_per_s": rate})
-            print(f"  whole loop, Navigation5x5 state, paper preset, {seeds} seed(s): "
-                  f"{rate:,.0f} env steps/s", flush=True)
+    if args.loop or args.loop_only:
+        for obs_mode in args.obs:
+            for seeds in args.seeds:
+                rate = bench_loop(seeds, args.dtypes[-1], obs_mode, args.repeats)
+                loop.append({"seeds": seeds, "dtype": args.dtypes[-1], "obs": obs_mode,
+                             "env_steps_per_s": rate})
+                print(f"  whole loop, Navigation5x5 {obs_mode}, paper preset, {seeds} "
+                      f"seed(s): {rate:,.0f} env steps/s", flush=True)
     result = {"benchmark": "roca_update", "device": kind, "jax": jax.__version__,
               "date": datetime.date.today().isoformat(),
               "command": "python -m experiments.bench_updates " + " ".join(
