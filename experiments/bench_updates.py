@@ -80,11 +80,12 @@ def bench_updates(args, dtype_name: str, seeds: int, iters: int):
     return seconds, float(cost.get("flops", float("nan")))
 
 
-def bench_loop(seeds: int, dtype_name: str, obs_mode: str = "state", repeats: int = 3):
+def bench_loop(seeds: int, dtype_name: str, obs_mode: str = "state", repeats: int = 3,
+               preset: str = "paper"):
     """Environment steps per second of ``run_chunk`` (100 vectorised steps of 16 envs, one
     update each, then the evaluation) with ``seeds`` vmapped. ``obs_mode="slots"`` renders
     every frame and encodes it with the task's frozen SLATE (``pretrained/slate``)."""
-    trainer = make_train(make_config("Navigation5x5", "paper", compute_dtype=dtype_name,
+    trainer = make_train(make_config("Navigation5x5", preset, compute_dtype=dtype_name,
                                      eval_every=1600, total_steps=10**6, buffer_size=100_000,
                                      obs_mode=obs_mode))
     cfg = stack_configs([trainer.config] * seeds)
@@ -111,6 +112,9 @@ def main(argv=None):
                         help="observations of the whole-loop timing: ground-truth object "
                         "vectors and/or frozen-SLATE slots from rendered frames")
     parser.add_argument("--repeats", type=int, default=3, help="timed calls per loop figure")
+    parser.add_argument("--loop-preset", default="paper", choices=["paper", "quick"],
+                        help="trainer preset of the whole-loop timing (quick: the CPU sizes, "
+                        "where one paper-size update takes seconds)")
     parser.add_argument("--out", default=None)
     args = parser.parse_args(argv)
     device = jax.devices()[0]
@@ -137,10 +141,11 @@ def main(argv=None):
     if args.loop or args.loop_only:
         for obs_mode in args.obs:
             for seeds in args.seeds:
-                rate = bench_loop(seeds, args.dtypes[-1], obs_mode, args.repeats)
+                rate = bench_loop(seeds, args.dtypes[-1], obs_mode, args.repeats,
+                                  args.loop_preset)
                 loop.append({"seeds": seeds, "dtype": args.dtypes[-1], "obs": obs_mode,
-                             "env_steps_per_s": rate})
-                print(f"  whole loop, Navigation5x5 {obs_mode}, paper preset, {seeds} "
+                             "preset": args.loop_preset, "env_steps_per_s": rate})
+                print(f"  whole loop, Navigation5x5 {obs_mode}, {args.loop_preset} preset, {seeds} "
                       f"seed(s): {rate:,.0f} env steps/s", flush=True)
     result = {"benchmark": "roca_update", "device": kind, "jax": jax.__version__,
               "date": datetime.date.today().isoformat(),
