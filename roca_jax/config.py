@@ -62,10 +62,7 @@ ALGOS: dict[str, str] = {
 }
 
 #: ALGOs listed in :data:`ALGOS` whose wiring is not finished: ``validate`` refuses them.
-ALGOS_NOT_WIRED: dict[str, str] = {
-    "roca_slate_online": "online SLATE fine-tuning (re-encoding replay frames with the "
-                         "current SLATE every update) is not wired into the trainer yet",
-}
+ALGOS_NOT_WIRED: dict[str, str] = {}
 
 #: ALGOs whose observations are raw frames with an encoder trained online (``obs_mode``
 #: ``"pixels"``: the replay buffer holds the uint8 frames).
@@ -79,6 +76,8 @@ ALGO_FIXED: dict[str, dict] = {
     "roca_no_action_node": dict(action_in_nodes=False),
     "sac_cnn": dict(obs_mode="pixels"),
     "roca_cswm": dict(obs_mode="pixels", shared_world_model=True),
+    # SLATE from the frozen checkpoint, trained further on the replay buffer's frames.
+    "roca_slate_online": dict(obs_mode="slots", store_frames=True),
 }
 
 #: Defaults an ALGO brings to :func:`make_config` (a preset layer: overrides still win).

@@ -181,6 +181,22 @@ def batch_indices(config: SlateConfig, start: int, num_steps: int, count: int) -
     return np.stack(out)
 
 
+def slate_step(params, opt_state, frames, key, config: SlateConfig, step):
+    """One SLATE gradient step on uint8 ``frames [B, H, W, 3]``: :func:`slate_loss` (dVAE
+    MSE + token cross-entropy; ``key`` its noise, ``step`` its Gumbel temperature), then
+    :func:`make_optimizer`'s update (clipping, one Adam per parameter group; the schedules
+    read the optimizer's own step count). Returns ``(params, opt_state, metrics)``: the
+    loss terms, ``grad_inf_norm`` and the learning rates at ``step``. Used by
+    :meth:`Pretrainer.step` and by the trainer's online SLATE (``roca_slate_online``)."""
+    (_, metrics), grads = jax.value_and_grad(slate_loss, has_aux=True)(
+        params, {"frames": frames}, key, config, step)
+    updates, opt_state = make_optimizer(config).update(grads, opt_state, params)
+    params = jax.tree.map(lambda p, u: p + u, params, updates)
+    metrics = {**metrics, "grad_inf_norm": global_inf_norm(grads),
+               **learning_rates(step, config)}
+    return params, opt_state, metrics
+
+
 @dataclasses.dataclass(frozen=True)
 class Pretrainer:
     """Compiled pieces of one configuration: ``init``, ``train_chunk`` and ``eval_batch``."""
@@ -196,12 +212,8 @@ class Pretrainer:
     def step(self, state: PretrainState, frames):
         c = self.config
         key = jax.random.fold_in(jax.random.key(c.seed), state.step)
-        (_, metrics), grads = jax.value_and_grad(slate_loss, has_aux=True)(
-            state.params, {"frames": frames}, key, c, state.step)
-        updates, opt_state = make_optimizer(c).update(grads, state.opt_state, state.params)
-        params = jax.tree.map(lambda p, u: p + u, state.params, updates)
-        metrics = {**metrics, "grad_inf_norm": global_inf_norm(grads),
-                   **learning_rates(state.step, c)}
+        params, opt_state, metrics = slate_step(state.params, state.opt_state, frames, key, c,
+                                                state.step)
         return PretrainState(params, opt_state, state.step + 1), metrics
 
     def train_chunk(self, state: PretrainState, frames) -> tuple[PretrainState, dict]:

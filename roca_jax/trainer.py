@@ -25,7 +25,23 @@ Observation encoders (``config.obs_mode``):
   initialisation ``mu + exp(log_sigma) * N(0, 1)`` (:meth:`Trainer.fresh_slots`) in
   environments that were just reset. The fresh draws come from the step's key, threaded
   through the scan carry, so a run is a pure function of its seed. SLATE's parameters are
-  constants of the compiled program: no optimizer sees them and no gradient reaches them.
+  constants of the compiled program: no optimizer sees them and no gradient reaches them --
+  except for ``roca_slate_online`` (below).
+
+``roca_slate_online`` (the paper's ROCA:SLATE(online), its distribution-shift experiment):
+SLATE starts from the task's frozen checkpoint and trains on, its parameters and optimizer
+state in ``TrainState.extra`` (``{"slate", "opt_slate"}``, so checkpoints and ``--resume``
+carry them). Every update takes one SLATE gradient step on the sampled batch's ``frames``
+(``pretrain.slate_step``: the pre-training loss, dVAE MSE + token cross-entropy, and its
+optimizer, clipping and one Adam per part, freshly initialised) with the pre-training
+schedule held where it ends its warm-up (:func:`slate_online_config`); then re-encodes the
+batch with the updated SLATE -- ``obs`` slots from the frames with slot attention started from
+the stored slots, ``next_obs`` from the next frames started from those ``obs`` slots (slot
+pre-initialisation) -- detached, so the ROCA losses do not train SLATE. Acting, storing and
+evaluation encode with the current SLATE (:meth:`Trainer.slate_params_of`), the frozen copy
+(``Trainer.encoder``) only initialises it. As in every slots run, a train step acts on the slots
+its previous environment step encoded, so those were encoded by the SLATE of that moment (one
+train step's updates earlier).
 
 Agents (``config.algo``): ROCA and the SAC-based comparison systems share this loop; see
 ``make_algo_models`` (networks), :meth:`Trainer.update` (the losses; ``_update_direct_q`` for
@@ -75,7 +91,9 @@ from roca_jax.losses import (
     world_model_loss,
 )
 from roca_jax.networks import deterministic_action, sample_tanh_gaussian
+from roca_jax.pretrain import slate_step
 from roca_jax.replay import BufferState, ReplayBuffer
+from roca_jax.slate_losses import learning_rates, make_optimizer
 
 Params = Any
 
@@ -94,7 +112,8 @@ class TrainState:
     opt_alpha: Any
     updates: jax.Array
     #: State an ALGO keeps beyond its parameters: ``roca_cswm``'s BatchNorm running
-    #: averages; None (no leaves) otherwise.
+    #: averages; ``roca_slate_online``'s SLATE, ``{"slate": params, "opt_slate": optimizer
+    #: state}``; None (no leaves) otherwise.
     extra: Any = None
 
 
@@ -139,7 +158,22 @@ def polyak(target: Params, online: Params, tau) -> Params:
 DIRECT_Q_ALGOS = ("sac_slate", "sac_gnn_slate", "sac_cnn")
 #: ALGOs with ROCA's GNN models (switches from the config).
 GNN_ALGOS = ("roca", "roca_no_tuning", "roca_no_action_edge", "roca_no_action_node",
-             "roca_cswm")
+             "roca_cswm", "roca_slate_online")
+
+
+def slate_online_config(config: slate_lib.SlateConfig) -> slate_lib.SlateConfig:
+    """The SLATE config ``roca_slate_online`` trains with: the checkpoint's, with the
+    pre-training schedule held constant where its warm-up ends -- the Gumbel temperature at
+    its final value ``tau_final``, and each learning rate at its value at step
+    ``lr_warmup_steps`` (``learning_rates``: the dVAE's constant one; the encoder's and
+    decoder's at the end of the linear warm-up, including the decay so far). The fine-tuning
+    continues a converged model, so neither the warm-up nor the temperature anneal starts
+    again; a constant rate also keeps it independent of how long the agent trains."""
+    lrs = learning_rates(config.lr_warmup_steps, config)
+    return config.replace(
+        lr_dvae=float(lrs["lr_dvae"]), lr_encoder=float(lrs["lr_encoder"]),
+        lr_decoder=float(lrs["lr_decoder"]), lr_warmup_steps=0.0, lr_half_life=math.inf,
+        tau_start=float(config.tau_final))
 
 
 def _rows(mask: jax.Array, like: jax.Array) -> jax.Array:
@@ -162,6 +196,9 @@ class Trainer:
     #: ``roca_cswm``: ``CSWMEncoder``), and the frames' ``[H, W, 3]`` shape.
     pixel_encoder: Any = None
     frame_shape: tuple = ()
+    #: ``roca_slate_online``: the SLATE config its online steps use
+    #: (:func:`slate_online_config`); None otherwise.
+    online_slate: slate_lib.SlateConfig | None = None
 
     @property
     def pixels(self) -> bool:
@@ -187,42 +224,58 @@ class Trainer:
         """Ground-truth object vectors ``[n, K, D]`` of a batch of states (state mode)."""
         return jax.vmap(self.env.object_features, in_axes=(0, None))(env_state, self.env_params)
 
-    def _slate_params(self):
-        # Only the encoder part: all ``slate.encode`` reads. Frozen: a constant of the program.
-        return jax.lax.stop_gradient(
-            {"params": {"encoder": self.encoder.params["params"]["encoder"]}})
+    @property
+    def slate_online(self) -> bool:
+        """Whether SLATE trains online (``roca_slate_online``)."""
+        return self.algo == "roca_slate_online"
 
-    def fresh_slots(self, key, n: int) -> jax.Array:
+    def slate_params_of(self, ts: TrainState):
+        """The SLATE params to encode with: the current ones of ``roca_slate_online``'s train
+        state, else None (the frozen ``self.encoder``'s)."""
+        return ts.extra["slate"] if self.slate_online else None
+
+    def _slate_params(self, params=None):
+        # Only the encoder part: all ``slate.encode`` reads. ``params`` None: the frozen
+        # SLATE's, a constant of the program; else (online SLATE) those given, detached.
+        params = self.encoder.params if params is None else params
+        return jax.lax.stop_gradient({"params": {"encoder": params["params"]["encoder"]}})
+
+    def fresh_slots(self, key, n: int, params=None) -> jax.Array:
         """SLATE's random slot initialisation ``mu + exp(log_sigma) * N(0, 1)``:
-        ``[n, K, D]`` from ``key``."""
-        p = self._slate_params()["params"]["encoder"]
+        ``[n, K, D]`` from ``key`` (``params``: SLATE's, default the frozen ones)."""
+        p = self._slate_params(params)["params"]["encoder"]
         noise = jax.random.normal(key, (n, self.num_slots, self.slot_dim))
         return p["slot_mu"] + jnp.exp(p["slot_log_sigma"]) * noise
 
-    def encode_frames(self, frames, init_slots) -> jax.Array:
+    def encode_frames(self, frames, init_slots, params=None) -> jax.Array:
         """Slots ``[n, K, D]`` of uint8 frames ``[n, H, W, 3]``, slot attention started from
-        ``init_slots [n, K, D]`` (deterministic)."""
+        ``init_slots [n, K, D]`` (deterministic; ``params``: SLATE's, default the frozen
+        ones; no gradient reaches them)."""
         c = self.encoder.config
         return jax.lax.stop_gradient(
-            slate_lib.encode(self._slate_params(), frames, None, init_slots, config=c))
+            slate_lib.encode(self._slate_params(params), frames, None, init_slots, config=c))
 
-    def observe(self, key, frames, prev_slots=None, reset=None) -> jax.Array:
+    def observe(self, key, frames, prev_slots=None, reset=None, params=None) -> jax.Array:
         """Slots of ``frames [n, H, W, 3]`` with slot attention started from ``prev_slots
         [n, K, D]`` (slot pre-initialisation), except where ``reset [n]`` (bool) is True, and
-        everywhere when ``prev_slots`` is None: there from :meth:`fresh_slots` of ``key``."""
+        everywhere when ``prev_slots`` is None: there from :meth:`fresh_slots` of ``key``.
+        ``params``: SLATE's (default the frozen ones)."""
         if prev_slots is None:
-            init = self.fresh_slots(key, frames.shape[0])
+            init = self.fresh_slots(key, frames.shape[0], params)
         elif reset is None:
             init = prev_slots
         else:
-            fresh = self.fresh_slots(key, frames.shape[0])
+            fresh = self.fresh_slots(key, frames.shape[0], params)
             init = jnp.where(_rows(reset, fresh), fresh, prev_slots)
-        return self.encode_frames(frames, init)
+        return self.encode_frames(frames, init, params)
 
     # ------------------------------------------------------------- acting
     def policy_params(self, ts: TrainState):
         """What :meth:`act` needs from a train state: the actor's params, with the online
-        encoder's for the raw-pixel ALGOs."""
+        encoder's for the raw-pixel ALGOs (and the current SLATE's for
+        ``roca_slate_online``, which :meth:`episodes` encodes with)."""
+        if self.slate_online:
+            return {"actor": ts.actor, "slate": ts.extra["slate"]}
         if self.algo == "sac_cnn":
             return {"actor": ts.actor, "encoder": ts.values["encoder"]}
         if self.algo == "roca_cswm":
@@ -245,6 +298,8 @@ class Trainer:
         if self.raw_pixels:
             slots = self.encode_pixels(actor_params, slots)
             actor_params = actor_params["actor"]
+        elif self.slate_online:  # the slots are already the current SLATE's
+            actor_params = actor_params["actor"]
         if self.models.discrete:
             logits = self.models.actor.apply(actor_params, slots)
             if greedy:
@@ -266,7 +321,10 @@ class Trainer:
         m, shared = self.models, self.config.shared_world_model
         k_sample, k_critic, k_actor, k_alpha = jax.random.split(key, 4)
         batch = self.buffer.sample(buffer_state, k_sample)
-        if isinstance(batch, FrameTransition):
+        extra, slate_metrics = ts.extra, {}
+        if self.slate_online:
+            extra, batch, slate_metrics = self._slate_online_step(ts, batch, k_sample)
+        elif isinstance(batch, FrameTransition):
             batch = batch.transition
         if self.direct_q:
             return self._update_direct_q(ts, batch, k_critic, k_actor, k_alpha, config)
@@ -278,7 +336,6 @@ class Trainer:
             # The monolithic world model predicts the pooled next state: pooled targets.
             batch = mlp_models.pool_batch(batch)
 
-        extra = ts.extra
         if self.algo == "roca_cswm":
             # The encoder learns through the contrastive world-model loss only; the other
             # losses read its inference-mode slots of the frames, detached.
@@ -323,7 +380,26 @@ class Trainer:
             opt_wm=opt_wm, opt_values=opt_values, opt_actor=opt_actor, opt_alpha=opt_alpha,
             updates=ts.updates + 1, extra=extra,
         )
-        return ts, {**wm_metrics, **critic_metrics, **actor_metrics, **alpha_metrics}
+        return ts, {**wm_metrics, **critic_metrics, **actor_metrics, **alpha_metrics,
+                    **slate_metrics}
+
+    def _slate_online_step(self, ts: TrainState, batch: FrameTransition, key):
+        """``roca_slate_online``: one SLATE gradient step on ``batch.frames`` (the
+        pre-training loss and optimizer, :func:`roca_jax.pretrain.slate_step`, with
+        :attr:`online_slate`'s constant schedule), then the batch's slots recomputed with the
+        updated SLATE: ``obs`` from the frames, slot attention started from the stored slots;
+        ``next_obs`` from the next frames, started from those ``obs`` slots. Detached (no
+        ROCA loss reaches SLATE). Returns ``(extra, transition, metrics)``; the metrics are
+        the SLATE step's, prefixed ``slate_``."""
+        params, opt_state, metrics = slate_step(
+            ts.extra["slate"], ts.extra["opt_slate"], batch.frames,
+            jax.random.fold_in(key, 2), self.online_slate, ts.updates)
+        tr = batch.transition
+        obs = self.encode_frames(batch.frames, tr.obs, params)
+        next_obs = self.encode_frames(batch.next_frames, obs, params)
+        extra = {"slate": params, "opt_slate": opt_state}
+        return (extra, tr.replace(obs=obs, next_obs=next_obs),
+                {f"slate_{k}": v for k, v in metrics.items()})
 
     def _update_direct_q(self, ts: TrainState, batch, k_critic, k_actor, k_alpha, config):
         """One update of a direct-Q ALGO (``DIRECT_Q_ALGOS``): both critics (with SAC-CNN's
@@ -376,6 +452,7 @@ class Trainer:
         episode)``; ``episode`` holds the counts of finished episodes (``episodes``), their
         returns (``return_sum``) and successes (``success_sum``), and ``done [num_envs]``."""
         n = self.config.num_envs
+        slate = self.slate_params_of(runner.train)
         if self.pixels:
             key, k_fresh = jax.random.split(key)
         step = jax.vmap(self.env.step, in_axes=(0, 0, 0, None))
@@ -386,11 +463,11 @@ class Trainer:
         if self.pixels:
             # One batch: the finished step's frames (slots of t as the start) and the frames
             # after the auto-reset (fresh slots where an episode began, else the same start).
-            fresh = self.fresh_slots(k_fresh, n)
+            fresh = self.fresh_slots(k_fresh, n, slate)
             start = jnp.where(_rows(done, fresh), fresh, runner.slots)
             both = self.encode_frames(
                 jnp.concatenate([info["final_observation"], obs]),
-                jnp.concatenate([runner.slots, start]),
+                jnp.concatenate([runner.slots, start]), slate,
             )
             final_slots = both[:n]
             slots = jnp.where(_rows(done, final_slots), both[n:], final_slots)
@@ -440,6 +517,9 @@ class Trainer:
         else:
             wm, values, actor = init_params(self.models, key, example,
                                             self.config.shared_world_model)
+        if self.slate_online:  # from the frozen checkpoint, a fresh optimizer
+            slate = jax.tree.map(jnp.asarray, self.encoder.params)
+            extra = {"slate": slate, "opt_slate": make_optimizer(self.online_slate).init(slate)}
         log_alpha = jnp.log(jnp.asarray(config.init_alpha, jnp.float32))
         return TrainState(extra=extra,
             wm=wm, values=values, target_values=values, target_wm=wm, actor=actor,
@@ -473,7 +553,8 @@ class Trainer:
             jax.random.split(k_env, c.num_envs), self.env_params
         )
         if self.pixels:
-            slots = self.observe(jax.random.fold_in(k_env, 1), obs)
+            slots = self.observe(jax.random.fold_in(k_env, 1), obs,
+                                 params=self.slate_params_of(ts))
         elif self.raw_pixels:
             slots = obs
         else:
@@ -529,9 +610,11 @@ class Trainer:
 
             return run_episodes(self.env, env_params, act, key, num_episodes, steps)
 
+        slate = actor_params["slate"] if self.slate_online else None
+
         def observe(k, obs, state, prev):
             del state
-            return self.observe(k, obs, prev)
+            return self.observe(k, obs, prev, params=slate)
 
         def act(k, slots):
             return self.act(actor_params, slots, k, greedy=greedy)
@@ -670,7 +753,7 @@ def make_train(config: TrainConfig, *, encoder: slate_lib.SlateEncoder | None = 
     else:
         (action_size,) = env.action_space(env_params).shape
     models = make_algo_models(config, discrete, action_size)
-    pixel_encoder, frame_shape = None, ()
+    pixel_encoder, frame_shape, online_slate = None, (), None
     if config.obs_mode == "slots":
         if encoder is None:
             encoder = slate_lib.SlateEncoder.from_task(config.task, config.slate_preset)
@@ -683,6 +766,13 @@ def make_train(config: TrainConfig, *, encoder: slate_lib.SlateEncoder | None = 
                     f"(`make pretrain TASK={config.task} PRESET={config.slate_preset}`) or "
                     f"accept the checkpoint's sizes with --set {field}=0")
         num_slots, slot_dim = encoder.num_slots, encoder.slot_dim
+        if config.algo == "roca_slate_online":
+            missing = sorted({"dvae", "encoder", "slot_proj", "decoder"}
+                             - set(encoder.params.get("params", {})))
+            if missing:
+                raise ValueError(f"algo='roca_slate_online' trains the whole SLATE on; the "
+                                 f"encoder's params lack {missing} (give a full checkpoint)")
+            online_slate = slate_online_config(encoder.config)
     elif config.obs_mode == "pixels":
         encoder = None
         frame_shape = tuple(env.observation_space(env_params).shape)
@@ -707,5 +797,5 @@ def make_train(config: TrainConfig, *, encoder: slate_lib.SlateEncoder | None = 
         config=config, env=env, env_params=env_params, models=models,
         buffer=ReplayBuffer(config.buffer_size, config.batch_size),
         num_slots=num_slots, slot_dim=slot_dim, encoder=encoder,
-        pixel_encoder=pixel_encoder, frame_shape=frame_shape,
+        pixel_encoder=pixel_encoder, frame_shape=frame_shape, online_slate=online_slate,
     )

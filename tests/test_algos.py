@@ -25,7 +25,9 @@ TINY = dict(num_envs=2, prefill_steps=8, buffer_size=16, batch_size=4, total_ste
             eval_every=8, eval_episodes=1, hidden=8, num_layers=1, embed_dim=8, head_hidden=8,
             updates_per_step=1)
 PIXEL = {"sac_cnn": {}, "roca_cswm": dict(num_slots=3, slot_size=4, batch_size=4)}
-SAC_ALGOS = [a for a in ALGOS if a not in ALGOS_NOT_WIRED and a != "ocrl"]
+#: ``roca_slate_online`` needs a whole SLATE (a checkpoint): tests/test_slate_online.py.
+SAC_ALGOS = [a for a in ALGOS if a not in ALGOS_NOT_WIRED
+             and a not in ("ocrl", "roca_slate_online")]
 
 
 def build(algo):
