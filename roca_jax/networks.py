@@ -143,16 +143,24 @@ class GNN(nn.Module):
         """First edge-layer pre-activations ``[batch..., K * (K - 1), hidden]``."""
         return self.edge_in(z, action if self.action_in_edges else None)
 
-    def messages(self, z: jax.Array, action: jax.Array | None) -> jax.Array:
-        """Aggregated messages ``sum_{j != i} edge(z_i, z_j, a)``: ``[batch..., K, hidden]``."""
+    def messages(self, z: jax.Array, action: jax.Array | None,
+                 edge_weights: jax.Array | None = None) -> jax.Array:
+        """Aggregated messages ``sum_{j != i} w_ij edge(z_i, z_j, a)``: ``[batch..., K, hidden]``.
+
+        ``edge_weights``: ``[batch..., K (K - 1)]`` in ``offdiagonal_pairs`` order, or None
+        (every ``w_ij = 1``; the sparse-interaction variants of :mod:`roca_jax.sparse` pass
+        them)."""
         h = nn.relu(self.edge_in_norm(self.edge_preactivations(z, action)))
         edges = self.edge_mlp(h)
+        if edge_weights is not None:
+            edges = edges * edge_weights[..., None].astype(edges.dtype)
         num_slots = z.shape[-2]
         edges = edges.reshape(*edges.shape[:-2], num_slots, num_slots - 1, edges.shape[-1])
         return edges.sum(axis=-2)
 
-    def __call__(self, z: jax.Array, action: jax.Array | None = None) -> jax.Array:
-        msg = self.messages(z, action)
+    def __call__(self, z: jax.Array, action: jax.Array | None = None,
+                 edge_weights: jax.Array | None = None) -> jax.Array:
+        msg = self.messages(z, action, edge_weights)
         use_action = action is not None and self.action_in_nodes
         batch = jnp.broadcast_shapes(
             z.shape[:-2], msg.shape[:-2], action.shape[:-1] if use_action else ()

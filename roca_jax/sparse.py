@@ -105,34 +105,6 @@ def sample_edges(logits: jax.Array, key: jax.Array | None,
     return relaxed + jax.lax.stop_gradient(hard - relaxed)
 
 
-class WeightedGNN(GNN):
-    """:class:`roca_jax.networks.GNN` with every message scaled before the sum:
-    ``node(z_i, a, sum_{j != i} w_ij edge(z_i, z_j, a))``. Same parameters as ``GNN``.
-
-    ``edge_weights: [batch..., K (K - 1)]`` (pairs as ``offdiagonal_pairs``) or None (all 1).
-    """
-
-    def __call__(self, z: jax.Array, action: jax.Array | None = None,
-                 edge_weights: jax.Array | None = None) -> jax.Array:
-        edges = self.edge_mlp(nn.relu(self.edge_in_norm(self.edge_preactivations(z, action))))
-        if edge_weights is not None:
-            edges = edges * edge_weights[..., None].astype(edges.dtype)
-        num_slots = z.shape[-2]
-        msg = edges.reshape(*edges.shape[:-2], num_slots, num_slots - 1, edges.shape[-1])
-        msg = msg.sum(axis=-2)
-        use_action = action is not None and self.action_in_nodes
-        batch = jnp.broadcast_shapes(
-            z.shape[:-2], msg.shape[:-2], action.shape[:-1] if use_action else ()
-        )
-        parts = [jnp.broadcast_to(z, (*batch, *z.shape[-2:]))]
-        if use_action:
-            parts.append(
-                jnp.broadcast_to(action[..., None, :], (*batch, num_slots, action.shape[-1]))
-            )
-        parts.append(jnp.broadcast_to(msg, (*batch, *msg.shape[-2:])))
-        return self.node_mlp(jnp.concatenate(parts, axis=-1))
-
-
 class ObjectInteraction(nn.Module):
     """``Interaction_GNN``: a GNN whose node model gives one weight per object,
     ``w = sigmoid(GNN(z, a))``: ``z: [batch..., K, D]`` -> ``[batch..., K]`` in [0, 1]."""
@@ -168,8 +140,9 @@ class EdgeInteraction(nn.Module):
 
 
 class SparseGNN(nn.Module):
-    """A :class:`WeightedGNN` and its interaction model (submodules ``"gnn"`` and
-    ``"interaction"``). ``z: [batch..., K, D]``, ``action`` or None -> ``[batch..., K, out_dim]``.
+    """A :class:`roca_jax.networks.GNN` whose messages are scaled by its interaction model's
+    weights (submodules ``"gnn"`` and ``"interaction"``). ``z: [batch..., K, D]``, ``action``
+    or None -> ``[batch..., K, out_dim]``.
     """
 
     out_dim: int
@@ -185,8 +158,8 @@ class SparseGNN(nn.Module):
         s = self.sparse
         size = dict(hidden=s.hidden or self.hidden, num_layers=s.num_layers or self.num_layers,
                     dtype=self.dtype, param_dtype=self.param_dtype)
-        self.gnn = WeightedGNN(self.out_dim, self.hidden, self.num_layers, self.action_in_edges,
-                               self.action_in_nodes, self.dtype, self.param_dtype)
+        self.gnn = GNN(self.out_dim, self.hidden, self.num_layers, self.action_in_edges,
+                       self.action_in_nodes, self.dtype, self.param_dtype)
         if s.sparsity == "gnn":
             self.interaction = ObjectInteraction(**size)
         elif s.sparsity == "srics":
