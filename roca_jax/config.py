@@ -33,6 +33,7 @@ from flax import struct
 
 import envs
 from roca_jax import slate
+from roca_jax.fields import static
 
 #: Observation encoders the trainer knows. ``"pixels"``: the raw uint8 frames themselves, for
 #: the variants whose encoder is trained online (``sac_cnn``, ``roca_cswm``).
@@ -91,10 +92,6 @@ def _same(have, want) -> bool:
     if isinstance(want, bool | str):
         return have == want
     return bool(jnp.allclose(jnp.asarray(have, jnp.float32), jnp.float32(want)))
-
-
-def static(default):
-    return struct.field(pytree_node=False, default=default)
 
 
 @struct.dataclass

@@ -39,13 +39,11 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
+from roca_jax.fields import static
+
 Params = Any
 Metrics = dict[str, jax.Array]
 EncodeFn = Callable[[jax.Array, Any, jax.Array], jax.Array]
-
-
-def static(default):
-    return struct.field(pytree_node=False, default=default)
 
 
 @struct.dataclass

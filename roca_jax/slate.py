@@ -48,16 +48,13 @@ import jax.numpy as jnp
 from flax import struct
 
 import envs
+from roca_jax.fields import static
 
 # Initialisers matching the authors' torch code: xavier-uniform linears and plain convs,
 # kaiming-uniform convs inside blocks (followed by a norm, so without bias).
 _xavier = nn.initializers.xavier_uniform()
 _kaiming = nn.initializers.variance_scaling(2.0, "fan_in", "uniform")
 LN_EPS = 1e-5  # torch's LayerNorm / GroupNorm default
-
-
-def static(default):
-    return struct.field(pytree_node=False, default=default)
 
 
 # ------------------------------------------------------------------------------- config
