@@ -30,6 +30,8 @@ from envs.spaces import Box, Discrete
 
 CELL = 10
 MASK_SIZE = 11
+#: Draw vmapped batches with the Pallas kernel on CUDA GPUs (see ``Shapes2D.render``).
+PALLAS_RENDER = True
 
 _MASK_ROWS = {
     "circle": [
@@ -383,15 +385,33 @@ class Shapes2D(Environment):
         )
 
     def render(self, state: Shapes2DState, params=None) -> jax.Array:
-        """``uint8 (10w, 10w, 3)`` image of ``state`` (also the observation)."""
+        """``uint8 (10w, 10w, 3)`` image of ``state`` (also the observation).
+
+        Under ``jax.vmap`` (the batch of environments, and seeds vmapped around it) on a CUDA
+        GPU the whole batch is drawn by one Pallas kernel that writes whole 32-bit words of
+        the image (``envs.shapes2d_pallas``, about twice XLA's rate there); elsewhere, or with
+        ``envs.shapes2d.PALLAS_RENDER = False``, by :meth:`render_xla`. Both give the same
+        bytes: ``tests/test_shapes2d_pallas.py`` runs the kernel in interpret mode, and
+        ``tests/test_shapes2d_render.py`` compares the vmapped ``render`` (the kernel, on a GPU)
+        with a naive painter.
+        """
+        del params
+        fn = self.__dict__.get("_vmappable_render")
+        if fn is None:
+            fn = self.__dict__["_vmappable_render"] = _vmappable_render(self)
+        return fn(state)
+
+    def render_xla(self, state: Shapes2DState, params=None) -> jax.Array:
+        """:meth:`render` in plain XLA for one environment (the CPU's and the fallback path)."""
         # One uint32 per pixel holding R, G, B in its low bytes (a reduction, so it is not
         # recomputed per pixel); the bitcast to bytes is free.
         shift = jnp.array([0, 8, 16], jnp.uint32)
         packed = jnp.sum(state.colors.astype(jnp.uint32) << shift, axis=-1, dtype=jnp.uint32)
         image = self._paint(state, packed)
         # A bitcast plus a 4->3 byte copy. Measured against shifting each channel out of the
-        # word and against assembling 4 output bytes per 32-bit store, it was the fastest on
-        # the CPU and on an H100 (experiments/results/NOTES.md).
+        # word, against assembling 4 output bytes per 32-bit store and against three words per
+        # four pixels, it was the fastest XLA form on the CPU and on an H100
+        # (experiments/results/NOTES.md).
         return jax.lax.bitcast_convert_type(image, jnp.uint8)[..., :3]
 
     def _paint(self, state: Shapes2DState, values: jax.Array) -> jax.Array:
@@ -438,3 +458,55 @@ class Shapes2D(Environment):
             [scaled, state.active[:, None].astype(jnp.float32), jnp.eye(n, dtype=jnp.float32)],
             axis=-1,
         )
+
+
+def _use_pallas(env: Shapes2D, num_envs: int) -> bool:
+    """Whether a batch of ``num_envs`` images goes through the Pallas kernel (decided when
+    the program is traced, for the backend it is traced for)."""
+    if not PALLAS_RENDER or jax.default_backend() != "gpu":
+        return False
+    if "nvidia" not in jax.devices()[0].device_kind.lower():
+        return False  # a Triton kernel tried on NVIDIA cards only
+    size = env.image_size
+    return size * size % 4 == 0 and num_envs * 3 * (size * size // 4) < 2**31
+
+
+def _vmappable_render(env: Shapes2D):
+    """``env.render_xla`` for one state, whose ``jax.vmap`` renders the batch in one call:
+    with the Pallas kernel where :func:`_use_pallas` allows, else ``vmap(render_xla)``.
+    Nested vmaps (seeds x environments) are flattened into one batch."""
+    from jax.custom_batching import custom_vmap
+
+    def many(states):  # leading batch axis
+        n = states.positions.shape[0]
+        if _use_pallas(env, n):
+            from envs.shapes2d_pallas import render_batch_pallas
+
+            return render_batch_pallas(env, states, mode="words")
+        return jax.vmap(lambda state: env.render_xla(state))(states)
+
+    many = custom_vmap(many)
+
+    @many.def_vmap
+    def _many_rule(axis_size, in_batched, states):
+        states = _broadcast_unbatched(states, in_batched[0], axis_size, axis=0)
+        # Outer axis first, then the inner batch: fold both into one.
+        flat = jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), states)
+        out = many(flat)
+        return out.reshape(axis_size, -1, *out.shape[1:]), True
+
+    one = custom_vmap(lambda state: env.render_xla(state))
+
+    @one.def_vmap
+    def _one_rule(axis_size, in_batched, state):
+        return many(_broadcast_unbatched(state, in_batched[0], axis_size, axis=0)), True
+
+    return one
+
+
+def _broadcast_unbatched(tree, batched, size: int, axis: int):
+    """Give every leaf of ``tree`` that ``batched`` marks False a new axis of ``size``."""
+    return jax.tree.map(
+        lambda x, b: x if b else jnp.broadcast_to(jnp.expand_dims(x, axis),
+                                                  (*x.shape[:axis], size, *x.shape[axis:])),
+        tree, batched)
