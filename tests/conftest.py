@@ -2,11 +2,19 @@
 cache, ``.cache/jax-tests`` in the checkout unless ``JAX_COMPILATION_CACHE_DIR`` names another
 folder): most of the suite's time is XLA compiling the same tiny training programs in several
 tests, and a cached program is read back instead of compiled again. Subprocesses inherit the
-setting through the environment. Delete the folder to time a cold run."""
+setting through the environment. Delete the folder to time a cold run.
+
+XLA:CPU also compiles with LLVM's cheaper optimisation settings (``_FAST_COMPILE``, appended to
+``XLA_FLAGS``; they change how fast the tiny test programs run, not what they compute): a
+clean checkout compiles everything once, and that is most of CI's time."""
 
 import os
 
-import jax
+_FAST_COMPILE = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_FAST_COMPILE}".strip()
+
+import jax  # noqa: E402  (after XLA_FLAGS)
 
 _ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(_ROOT, ".cache", "jax-tests"))

@@ -28,6 +28,9 @@ PIXEL = {"sac_cnn": {}, "roca_cswm": dict(num_slots=3, slot_size=4, batch_size=4
 #: ``roca_slate_online`` needs a whole SLATE (a checkpoint): tests/test_slate_online.py.
 SAC_ALGOS = [a for a in ALGOS if a not in ALGOS_NOT_WIRED
              and a not in ("ocrl", "roca_slate_online")]
+#: ``roca_no_tuning`` is ROCA's update program with another number (its target entropy,
+#: checked below), so compiling it again would test nothing new.
+UPDATED_ALGOS = [a for a in SAC_ALGOS if a != "roca_no_tuning"]
 
 
 def build(algo):
@@ -67,7 +70,7 @@ def random_buffer(trainer, key):
 def updated():
     """ALGO -> (trainer, train state before, train state after one compiled update, metrics)."""
     out = {}
-    for algo in SAC_ALGOS:
+    for algo in UPDATED_ALGOS:
         trainer = build(algo)
         key = jax.random.key(0)
         ts = trainer.init_train_state(key, trainer.config)
@@ -77,7 +80,7 @@ def updated():
     return out
 
 
-@pytest.mark.parametrize("algo", SAC_ALGOS)
+@pytest.mark.parametrize("algo", UPDATED_ALGOS)
 def test_every_algo_updates_with_finite_losses(updated, algo):
     trainer, ts, new, metrics = updated[algo]
     losses = [k for k in metrics if k.endswith("_loss")]
@@ -93,7 +96,7 @@ def test_every_algo_updates_with_finite_losses(updated, algo):
 
 
 def test_roca_no_tuning_target_entropy(updated):
-    trainer = updated["roca_no_tuning"][0]
+    trainer = build("roca_no_tuning")
     assert trainer.config.target_entropy_coef == pytest.approx(0.98)
     assert trainer.target_entropy(trainer.config) == pytest.approx(0.98 * math.log(4), rel=1e-6)
     roca = updated["roca"][0]
