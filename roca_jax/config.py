@@ -331,6 +331,13 @@ TASKS: dict[str, dict] = {
     "Navigation3x3": dict(action_space="discrete", action_size=4),
 }
 
+#: The ``quick`` preset from rendered frames (``obs_mode`` ``slots`` or ``pixels``): rendering
+#: and encoding every step cost a 2-core CPU more than the update itself (Navigation5x5 from
+#: slots: 14 environment steps/s against 42 from object vectors, measured), so the run is
+#: shorter, to finish in minutes. It exercises the whole pipeline from pixels; it is not long
+#: enough to learn a 5x5 task there (ROCA:state's quick run is the CPU learning check).
+QUICK_FROM_FRAMES = dict(total_steps=8_000, eval_every=2_000)
+
 #: Per-task refinements of a preset, applied on top of it and of :func:`task_preset`.
 TASK_PRESETS: dict[tuple[str, str], dict] = {
     # Four updates per vectorised step (a replay ratio of 1/2 with 8 envs) at the paper's
@@ -365,6 +372,7 @@ def make_config(task: str, preset: str = "paper", **overrides) -> TrainConfig:
     """The preset's config for ``task`` (case and ``_`` ignored), then ``overrides``.
 
     Layers, later ones winning: :data:`PRESETS` ``[preset]``, :func:`task_preset`,
+    :data:`QUICK_FROM_FRAMES` (``quick`` with observations from frames),
     :data:`TASK_PRESETS` ``[(preset, task)]``, the ALGO's :data:`ALGO_DEFAULTS` and
     :data:`ALGO_FIXED` (``overrides["algo"]``, default ``roca``), ``overrides``."""
     if preset not in PRESETS:
@@ -374,7 +382,10 @@ def make_config(task: str, preset: str = "paper", **overrides) -> TrainConfig:
     unknown = sorted(set(overrides) - fields)
     if unknown:
         raise ValueError(f"unknown config fields {unknown}; known: {sorted(fields)}")
-    by_task = {**task_preset(task, preset), **TASK_PRESETS.get((preset, task), {})}
     algo = overrides.get("algo", "roca")
     by_algo = {**ALGO_DEFAULTS.get(algo, {}), **ALGO_FIXED.get(algo, {})}
+    from_frames = {**by_algo, **overrides}.get("obs_mode", "state") != "state"
+    by_task = {**task_preset(task, preset),
+               **(QUICK_FROM_FRAMES if preset == "quick" and from_frames else {}),
+               **TASK_PRESETS.get((preset, task), {})}
     return TrainConfig(task=task, **{**PRESETS[preset], **by_task, **by_algo, **overrides})

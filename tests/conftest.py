@@ -4,15 +4,16 @@ folder): most of the suite's time is XLA compiling the same tiny training progra
 tests, and a cached program is read back instead of compiled again. Subprocesses inherit the
 setting through the environment. Delete the folder to time a cold run.
 
-XLA:CPU also skips LLVM's expensive passes (``_FAST_COMPILE``, appended to ``XLA_FLAGS``): a
-clean checkout compiles everything once, and that is most of CI's time. (Lowering the backend
-optimisation level as well compiled faster still, but gave a NaN in a continuous-action update
-that the default level computes finite, so it is not used.)"""
+XLA:CPU also compiles at backend optimisation level 0 and skips LLVM's expensive passes
+(``_FAST_COMPILE``, appended to ``XLA_FLAGS``): a clean checkout compiles everything once, and
+that is most of CI's time (the suite took 9 min instead of 14 on the 2-core machine). At level
+0 one program, the continuous-action train step of ``tests/test_pixels.py``, computes NaN
+where levels 1 and 2 agree on finite numbers; that test compiles it at the default level."""
 
 import os
 
-_FAST_COMPILE = "--xla_llvm_disable_expensive_passes=true"
-if "xla_llvm_disable_expensive_passes" not in os.environ.get("XLA_FLAGS", ""):
+_FAST_COMPILE = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_FAST_COMPILE}".strip()
 
 import jax  # noqa: E402  (after XLA_FLAGS)

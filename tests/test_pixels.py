@@ -23,6 +23,7 @@ SLATE_TINY = dict(resolution=16, num_slots=3, slot_size=8, slot_mlp_hidden=16,
                   num_iterations=1, cnn_channels=8, cnn_layers=1, dvae_channels=8,
                   dvae_hidden_layers=0, vocab_size=8, d_model=16, decoder_blocks=1,
                   decoder_heads=2)
+DEFAULT_OPTIMISATION = {"xla_backend_optimization_level": 2}
 RL_TINY = dict(obs_mode="slots", num_slots=3, slot_size=8, hidden=8, num_layers=1,
                embed_dim=8, head_hidden=8, updates_per_step=1, eval_episodes=2)
 NUM_ENVS = 4
@@ -188,7 +189,10 @@ def reaching(encoder):
                          buffer_size=16, batch_size=4, total_steps=32, eval_every=8)
     trainer = make_train(config, encoder=encoder, env=env)
     runner, _ = jax.jit(trainer.start)(jax.random.key(0), trainer.config)
-    step = jax.jit(trainer.train_step)
+    # XLA:CPU at backend optimisation level 0 (tests/conftest.py) turns this step's actor
+    # update into NaN, which levels 1 and 2 compute finite and equal; it is compiled at the
+    # default level here.
+    step = jax.jit(trainer.train_step, compiler_options=DEFAULT_OPTIMISATION)
     metrics = []
     for _ in range(3):
         runner, (m, _) = step(runner, trainer.config)
@@ -239,6 +243,14 @@ def test_every_paper_task_has_a_paper_and_a_quick_preset(task, paper, quick):
             assert (c.target_entropy, c.init_alpha) == (-3.0, 1.0)
         else:
             assert c.init_alpha == (0.005 if preset == "paper" else 0.01)
+    # The quick run from frames is shorter than from object vectors (it must finish in
+    # minutes on a 2-core CPU); the paper's run is the same from either.
+    quick_frames, quick_state = (make_config(task, "quick", obs_mode=m) for m in ("slots",
+                                                                                   "state"))
+    assert (quick_frames.total_steps, quick_frames.eval_every) == (8_000, 2_000)
+    assert quick_state.total_steps == 30_000
+    assert make_config(task, "paper", obs_mode="slots").total_steps == make_config(
+        task, "paper", obs_mode="state").total_steps
     p = make_config(task, "paper")
     assert (p.gamma, p.buffer_size, p.batch_size, p.tau, p.lr_actor, p.prefill_steps,
             p.num_envs, p.updates_per_step) == (0.99, 10**6, 128, 0.005, 3e-4, 5000, 16, 1)
