@@ -168,7 +168,16 @@ class TrainConfig:
 
     @property
     def num_evals(self) -> int:
-        return max(1, (self.steps_per_env - self.prefill_iters) // self.iters_per_eval)
+        """Evaluation intervals after the prefill: enough to cover ``total_steps``."""
+        return max(1, -(-(self.steps_per_env - self.prefill_iters) // self.iters_per_eval))
+
+    @property
+    def run_steps(self) -> int:
+        """Environment steps per seed the run takes: the prefill (whole vectorised steps),
+        then ``num_evals`` whole evaluation intervals. Every interval is one compiled chunk
+        of the same length, so this is ``total_steps`` rounded up to whole intervals (by
+        less than one ``eval_every``)."""
+        return (self.prefill_iters + self.num_evals * self.iters_per_eval) * self.num_envs
 
     def validate(self, discrete: bool = True) -> TrainConfig:
         """Raise ``ValueError`` naming the bad field for configurations that contradict

@@ -333,7 +333,12 @@ def main(argv=None) -> dict:
                        "device": jax.devices()[0].device_kind}, f, indent=2)
         log.truncate(-1)
     jax.block_until_ready(runner)
-    print(f"{config.task}: {num_seeds} seed(s), {config.total_steps:,} env steps each, "
+    steps = f"{config.run_steps:,} env steps each"
+    if config.run_steps != config.total_steps:
+        steps += (f" (total_steps={config.total_steps:,} rounded up to the prefill's "
+                  f"{config.prefill_iters * config.num_envs:,} + {config.num_evals} x "
+                  f"{config.iters_per_eval * config.num_envs:,} between evaluations)")
+    print(f"{config.task}: {num_seeds} seed(s), {steps}, "
           f"{config.num_envs} envs, buffer {config.buffer_size:,}, batch {config.batch_size}; "
           f"init + prefill {time.perf_counter() - t0:.1f}s; run folder {run_dir}")
 

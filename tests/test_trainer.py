@@ -32,6 +32,7 @@ def test_trainer_resolves_the_task_and_derives_shapes(trainer):
     assert (trainer.num_slots, trainer.slot_dim) == (2, 5)
     assert trainer.models.action_size == 4
     assert trainer.config.prefill_iters == 4 and trainer.config.num_evals == 2
+    assert trainer.config.run_steps == 48  # the last env_steps logged below
 
 
 def test_a_compiled_training_run_gives_finite_metrics(two_seeds, trainer):
