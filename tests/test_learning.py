@@ -26,11 +26,17 @@ def optimal_navigation3x3_return() -> float:
 def test_quick_preset_solves_navigation3x3_and_stays_solved():
     optimal = optimal_navigation3x3_return()
     assert optimal == pytest.approx(0.98, abs=1e-9)
-    config = make_config("Navigation3x3", "quick", total_steps=20_000, eval_every=2_000)
+    # 18,504 environment steps (prefill 504 + 9 x 2,000), within 5 minutes on a 2-core CPU.
+    config = make_config("Navigation3x3", "quick", total_steps=18_000, eval_every=2_000)
+    assert config.run_steps == 18_504
     trainer = make_train(config)
     seeds = 2
     keys = jax.vmap(jax.random.key)(np.arange(seeds))
-    _, metrics = jax.jit(jax.vmap(trainer.train))(keys, stack_configs([trainer.config] * seeds))
+    # Compiled with XLA:CPU's default optimisation (tests/conftest.py lowers it for the fast
+    # tests, whose programs run for moments; this one runs for minutes).
+    full = {"xla_backend_optimization_level": 2, "xla_llvm_disable_expensive_passes": False}
+    train = jax.jit(jax.vmap(trainer.train), compiler_options=full)
+    _, metrics = train(keys, stack_configs([trainer.config] * seeds))
     curve = np.asarray(metrics["eval_return"]).mean(axis=0)  # mean over seeds, per evaluation
     print("greedy evaluation return per evaluation:", np.round(curve, 3).tolist())
     assert curve[-1] >= optimal - 0.1
