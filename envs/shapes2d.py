@@ -405,9 +405,7 @@ class Shapes2D(Environment):
         """:meth:`render` in plain XLA for one environment (the CPU's and the fallback path)."""
         # One uint32 per pixel holding R, G, B in its low bytes (a reduction, so it is not
         # recomputed per pixel); the bitcast to bytes is free.
-        shift = jnp.array([0, 8, 16], jnp.uint32)
-        packed = jnp.sum(state.colors.astype(jnp.uint32) << shift, axis=-1, dtype=jnp.uint32)
-        image = self._paint(state, packed)
+        image = self._paint(state, packed_colors(state))
         # A bitcast plus a 4->3 byte copy. Measured against shifting each channel out of the
         # word, against assembling 4 output bytes per 32-bit store and against three words per
         # four pixels, it was the fastest XLA form on the CPU and on an H100
@@ -460,6 +458,12 @@ class Shapes2D(Environment):
         )
 
 
+def packed_colors(state: Shapes2DState) -> jax.Array:
+    """uint32 ``(..., n)``: each object's colour as ``0x00BBGGRR`` (red in the lowest byte)."""
+    shift = jnp.array([0, 8, 16], jnp.uint32)
+    return jnp.sum(state.colors.astype(jnp.uint32) << shift, axis=-1, dtype=jnp.uint32)
+
+
 def _use_pallas(env: Shapes2D, num_envs: int) -> bool:
     """Whether a batch of ``num_envs`` images goes through the Pallas kernel (decided when
     the program is traced, for the backend it is traced for)."""
@@ -489,7 +493,7 @@ def _vmappable_render(env: Shapes2D):
 
     @many.def_vmap
     def _many_rule(axis_size, in_batched, states):
-        states = _broadcast_unbatched(states, in_batched[0], axis_size, axis=0)
+        states = _broadcast_unbatched(states, in_batched[0], axis_size)
         # Outer axis first, then the inner batch: fold both into one.
         flat = jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), states)
         out = many(flat)
@@ -499,14 +503,12 @@ def _vmappable_render(env: Shapes2D):
 
     @one.def_vmap
     def _one_rule(axis_size, in_batched, state):
-        return many(_broadcast_unbatched(state, in_batched[0], axis_size, axis=0)), True
+        return many(_broadcast_unbatched(state, in_batched[0], axis_size)), True
 
     return one
 
 
-def _broadcast_unbatched(tree, batched, size: int, axis: int):
-    """Give every leaf of ``tree`` that ``batched`` marks False a new axis of ``size``."""
-    return jax.tree.map(
-        lambda x, b: x if b else jnp.broadcast_to(jnp.expand_dims(x, axis),
-                                                  (*x.shape[:axis], size, *x.shape[axis:])),
-        tree, batched)
+def _broadcast_unbatched(tree, batched, size: int):
+    """Give every leaf of ``tree`` that ``batched`` marks False a leading axis of ``size``."""
+    return jax.tree.map(lambda x, b: x if b else jnp.broadcast_to(x, (size, *x.shape)),
+                        tree, batched)

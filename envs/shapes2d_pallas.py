@@ -47,21 +47,12 @@ from typing import Literal
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jax.experimental import pallas as pl
 from jax.experimental.pallas import triton as pltriton
 
-from envs.shapes2d import CELL, MASK_BITS, MASK_SIZE, Shapes2D, Shapes2DState
+from envs.shapes2d import CELL, MASK_BITS, MASK_SIZE, Shapes2D, Shapes2DState, packed_colors
 
 Mode = Literal["groups", "words"]
-
-_RGB_SHIFT = np.array([0, 8, 16], np.uint32)
-
-
-def packed_colors(state: Shapes2DState) -> jax.Array:
-    """uint32 ``(..., n)``: each object's colour as ``0x00BBGGRR``."""
-    return jnp.sum(state.colors.astype(jnp.uint32) << _RGB_SHIFT, axis=-1, dtype=jnp.uint32)
-
 
 def row_bitsets(env: Shapes2D, state: Shapes2DState) -> jax.Array:
     """uint32 ``(n, 10w, nw)`` for one environment, ``nw = ceil(10w / 32)``.

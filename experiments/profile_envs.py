@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 
 import envs
+from envs.shapes2d import packed_colors
 from experiments.common import time_call
 
 
@@ -50,11 +51,8 @@ def profile_size(env, params, n: int, T: int) -> list[dict]:
         st = st.replace(positions=(st.positions + 1) % env.width)
         return st, jax.vmap(lambda s: env.render(s, params))(st)
 
-    shift = jnp.array([0, 8, 16], jnp.uint32)
-
     def packed_image(s):
-        packed = jnp.sum(s.colors.astype(jnp.uint32) << shift, axis=-1, dtype=jnp.uint32)
-        return env._paint(s, packed)
+        return env._paint(s, packed_colors(s))
 
     def render_variant(finish):
         def body(c):
