@@ -1,0 +1,108 @@
+"""SLATE pre-training throughput: optimizer steps per second per batch size.
+
+    python -m experiments.bench_slate [--task navigation5x5] [--preset paper]
+        [--batch-sizes 32 64 128] [--calls 5] [--precision default bfloat16]
+        [--set field=value] [--out experiments/results/bench_slate_<device>.json]
+
+Each measurement times compiled :meth:`roca_jax.pretrain.Pretrainer.train_chunk` calls
+(``steps_per_call`` steps in one ``lax.scan`` on accelerators, one call per step on the CPU)
+on start frames of the task's environment, after one warm-up call that compiles. It reports
+steps/s and frames/s (steps x batch), the median of ``--calls`` calls. ``--precision`` runs the
+same program under ``jax.default_matmul_precision`` (``default``: XLA's choice for float32,
+TF32 on recent NVIDIA cards; ``bfloat16``: one bf16 pass, ``float32``: full precision).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import platform
+import statistics
+import sys
+import time
+
+import jax
+import numpy as np
+
+import envs
+from experiments.common import write_result
+from roca_jax.cli import parse_overrides
+from roca_jax.pretrain import Pretrainer
+from roca_jax.slate import make_slate_config
+
+
+def start_frames(task: str, count: int, seed: int = 0) -> np.ndarray:
+    """uint8 ``[count, H, W, 3]``: rendered start states of ``count`` environments."""
+    env, params = envs.make(task)
+    keys = jax.random.split(jax.random.key(seed), count)
+    obs, _ = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(keys, params)
+    return np.asarray(obs)
+
+
+def bench(config, frames: np.ndarray, calls: int) -> dict:
+    trainer = Pretrainer(config)
+    state = trainer.init()
+    s, b = config.steps_per_call, config.batch_size
+    rng = np.random.default_rng(0)
+    chunk = frames[rng.integers(0, len(frames), s * b)].reshape(s, b, *frames.shape[1:])
+    t0 = time.perf_counter()
+    state, metrics = trainer.train_chunk(state, chunk)
+    jax.block_until_ready(metrics)
+    first = time.perf_counter() - t0
+    times = []
+    for _ in range(calls):
+        t0 = time.perf_counter()
+        state, metrics = trainer.train_chunk(state, chunk)
+        jax.block_until_ready(metrics)
+        times.append(time.perf_counter() - t0)
+    if not np.all(np.isfinite(np.asarray(metrics["loss"]))):
+        raise SystemExit(f"non-finite loss at batch {b}")
+    seconds = statistics.median(times)
+    return {"batch_size": b, "steps_per_call": s, "first_call_s": first,
+            "steps_per_s": s / seconds, "frames_per_s": s * b / seconds,
+            "final_loss": float(np.asarray(metrics["loss"])[-1])}
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--task", default="navigation5x5")
+    parser.add_argument("--preset", default="paper", choices=["paper", "quick"])
+    parser.add_argument("--batch-sizes", type=int, nargs="+", default=[32, 64, 128])
+    parser.add_argument("--calls", type=int, default=5)
+    parser.add_argument("--precision", nargs="+", default=["default"],
+                        choices=["default", "bfloat16", "tensorfloat32", "float32"])
+    parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE")
+    parser.add_argument("--out", default=None, help="JSON file for the results")
+    args = parser.parse_args(argv)
+
+    def error(message):
+        raise SystemExit(f"error: {message}")
+
+    overrides = parse_overrides(args.set, error)
+    base = make_slate_config(args.task, args.preset, **overrides)
+    frames = start_frames(base.task, 1024)
+    device = jax.devices()[0].device_kind
+    print(f"SLATE {base.task} ({args.preset}) on {device}: {base.num_slots} slots x "
+          f"{base.slot_size}, resolution {base.resolution}, {base.steps_per_call} steps per "
+          "call", flush=True)
+    rows = []
+    for precision in args.precision:
+        for b in args.batch_sizes:
+            config = make_slate_config(args.task, args.preset, **{**overrides, "batch_size": b})
+            with jax.default_matmul_precision(None if precision == "default" else precision):
+                row = bench(config, frames, args.calls)
+            row["precision"] = precision
+            rows.append(row)
+            print(f"  {precision:>13} batch {b:>4}: {row['steps_per_s']:8.1f} steps/s "
+                  f"{row['frames_per_s']:10.0f} frames/s (first call {row['first_call_s']:.1f}"
+                  " s)", flush=True)
+    result = {"benchmark": "slate_pretrain", "task": base.task, "preset": args.preset,
+              "overrides": overrides, "device": device, "backend": jax.default_backend(),
+              "jax": jax.__version__, "python": platform.python_version(),
+              "date": datetime.date.today().isoformat(), "command": " ".join(sys.argv),
+              "rows": rows}
+    return write_result(result, args.out)
+
+
+if __name__ == "__main__":
+    main()
