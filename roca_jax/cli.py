@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import itertools
 import json
 
 import jax
@@ -32,3 +34,42 @@ def default_preset(preset: str | None) -> str:
         preset = "quick" if jax.default_backend() == "cpu" else "paper"
         print(f"no --preset given: using '{preset}' on {jax.default_backend()}")
     return preset
+
+
+def parse_sweep(items: list[str], config_cls, parser_error) -> dict[str, list]:
+    """``["lr_value=1e-4,3e-4"]`` -> ``{"lr_value": [1e-4, 3e-4]}``: repeated ``--sweep``
+    over the numeric fields of the config class ``config_cls`` (``TrainConfig``,
+    ``SlateConfig``), checked; ``parser_error(message)`` is called on bad input."""
+    fields = {f.name: f for f in dataclasses.fields(config_cls)}
+    sweepable = [n for n, f in fields.items() if f.metadata.get("pytree_node", True)]
+    sweep = {}
+    for item in items:
+        field, sep, values = item.partition("=")
+        if not sep or not values:
+            parser_error(f"--sweep {item!r}: expected FIELD=V1,V2,...")
+        if field not in fields:
+            parser_error(f"--sweep {item!r}: unknown config field {field!r}; known: "
+                         f"{', '.join(sorted(fields))}")
+        if field not in sweepable:
+            parser_error(f"--sweep {item!r}: {field} fixes shapes or loop lengths, so it "
+                         "cannot vary inside one program; sweepable fields: "
+                         + ", ".join(sweepable))
+        parsed = [parse_value(v) for v in values.split(",")]
+        bad = [v for v in parsed if not isinstance(v, int | float) or isinstance(v, bool)]
+        if bad:
+            parser_error(f"--sweep {item!r}: values {bad} are not numbers")
+        if field in sweep:
+            parser_error(f"--sweep names {field} twice")
+        sweep[field] = parsed
+    return sweep
+
+
+def sweep_members(config, sweep: dict[str, list], num_seeds: int, first_seed: int):
+    """Every (grid point, seed) pair: ``(configs, seeds, points)``, grid points outermost, so
+    all points share the same seeds. ``config`` is any config with ``replace`` and
+    ``validate``."""
+    points = [dict(zip(sweep, values, strict=True))
+              for values in itertools.product(*sweep.values())] or [{}]
+    members = [(point, first_seed + s) for point in points for s in range(num_seeds)]
+    configs = [config.replace(**point).validate() for point, _ in members]
+    return configs, [seed for _, seed in members], [point for point, _ in members]

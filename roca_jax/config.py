@@ -275,13 +275,14 @@ class TrainConfig:
         return cls(**data)
 
 
-def stack_configs(configs: list[TrainConfig]) -> TrainConfig:
-    """One config whose numeric leaves carry a leading axis, for ``jax.vmap`` over seeds.
+def stack_configs(configs: list):
+    """One config whose numeric leaves carry a leading axis, for ``jax.vmap`` over seeds
+    (any ``flax.struct`` config: ``TrainConfig``, ``SlateConfig``).
 
     Static fields must agree (they fix the compiled program)."""
     first = configs[0]
     for c in configs[1:]:
-        for f in dataclasses.fields(TrainConfig):
+        for f in dataclasses.fields(type(first)):
             if not f.metadata.get("pytree_node", True) and getattr(c, f.name) != getattr(
                 first, f.name
             ):

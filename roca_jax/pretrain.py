@@ -42,7 +42,7 @@ from flax import struct
 
 import envs
 from roca_jax.checkpoint import Checkpointer
-from roca_jax.cli import default_preset, parse_overrides
+from roca_jax.cli import default_preset, parse_overrides, parse_sweep, sweep_members
 from roca_jax.fg_ari import fg_ari, slot_stability
 from roca_jax.slate import (
     PRESETS,
@@ -68,7 +68,7 @@ PRETRAINED_ROOT = os.path.join("pretrained", "slate")
 REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 #: What a run writes into its folder (and ``--overwrite`` removes).
 RUN_FILES = ("config.json", "metrics.jsonl", "checkpoints", "params", "summary.json",
-             "curves.png")
+             "curves.png", "members")
 
 
 @struct.dataclass
@@ -199,25 +199,60 @@ def slate_step(params, opt_state, frames, key, config: SlateConfig, step):
 
 @dataclasses.dataclass(frozen=True)
 class Pretrainer:
-    """Compiled pieces of one configuration: ``init``, ``train_chunk`` and ``eval_batch``."""
+    """Compiled pieces of one configuration: ``init``, ``train_chunk`` and ``eval_batch``.
+
+    ``members``: for a sweep (``--seeds``, ``--sweep``), one config per member, all with the
+    static fields of ``config`` but their own numeric fields (learning rates, schedules,
+    temperatures, clipping) and seeds; the state then carries a leading member axis and one
+    compiled program steps every member on the same batches. ``None``: the single run of
+    ``config``."""
 
     config: SlateConfig
+    members: tuple[SlateConfig, ...] | None = None
+
+    def __post_init__(self):
+        if self.members is not None:
+            base = self.config.replace(seed=0)
+            for i, m in enumerate(self.members):
+                if jax.tree.structure(m.replace(seed=0)) != jax.tree.structure(base):
+                    raise ValueError(f"sweep member {i} differs from the base config in a "
+                                     "static field; only numeric fields and the seed may vary")
+
+    @property
+    def num_members(self) -> int:
+        return 1 if self.members is None else len(self.members)
+
+    def _stacked(self):
+        """``(configs with a leading member axis, seeds [M])``; every member's seed is
+        replaced by the base seed inside the config (a static field) and passed apart."""
+        from roca_jax.config import stack_configs
+
+        configs = stack_configs([m.replace(seed=self.config.seed) for m in self.members])
+        return configs, jnp.asarray([m.seed for m in self.members], jnp.uint32)
 
     def init(self) -> PretrainState:
         c = self.config
-        params = jax.jit(init_params, static_argnums=0)(c, jax.random.key(c.seed))
-        opt_state = jax.jit(make_optimizer(c).init)(params)
-        return PretrainState(params, opt_state, jnp.zeros((), jnp.int32))
+        if self.members is None:
+            params = jax.jit(init_params, static_argnums=0)(c, jax.random.key(c.seed))
+            opt_state = jax.jit(make_optimizer(c).init)(params)
+            return PretrainState(params, opt_state, jnp.zeros((), jnp.int32))
+
+        def init_member(config, seed):
+            params = init_params(c, jax.random.key(seed))
+            return PretrainState(params, make_optimizer(config).init(params),
+                                 jnp.zeros((), jnp.int32))
+
+        return jax.jit(jax.vmap(init_member))(*self._stacked())
 
     def step(self, state: PretrainState, frames):
-        c = self.config
-        key = jax.random.fold_in(jax.random.key(c.seed), state.step)
-        params, opt_state, metrics = slate_step(state.params, state.opt_state, frames, key, c,
-                                                state.step)
-        return PretrainState(params, opt_state, state.step + 1), metrics
+        if self.members is None:
+            return _member_step(state, self.config, jax.random.key(self.config.seed), frames)
+        configs, seeds = self._stacked()
+        return jax.vmap(_member_step, in_axes=(0, 0, 0, None))(
+            state, configs, jax.vmap(jax.random.key)(seeds), frames)
 
     def train_chunk(self, state: PretrainState, frames) -> tuple[PretrainState, dict]:
-        """``(state, frames [S, B, H, W, 3]) -> (state, metrics [S])``: S steps.
+        """``(state, frames [S, B, H, W, 3]) -> (state, metrics [S] or [S, M])``: S steps.
 
         On accelerators the S steps run in one compiled ``lax.scan``. On the CPU each step is
         its own compiled call: XLA:CPU runs convolutions inside a loop body about 15x slower
@@ -230,30 +265,48 @@ class Pretrainer:
             out.append(metrics)
         return state, jax.tree.map(lambda *xs: jnp.stack(xs), *out)
 
+    def member(self, state: PretrainState, i: int) -> PretrainState:
+        """Member ``i``'s state (the state itself for a single run)."""
+        if self.members is None:
+            return state
+        return jax.tree.map(lambda x: x[i], state)
+
+    def member_config(self, i: int) -> SlateConfig:
+        return self.config if self.members is None else self.members[i]
+
     @property
     def eval_batch(self):
         return _compiled_eval(self)
+
+
+def _member_step(state: PretrainState, config: SlateConfig, base_key, frames):
+    """One step of one member: its noise comes from ``fold_in(base_key, step)``, where
+    ``base_key`` is ``key(seed)``."""
+    key = jax.random.fold_in(base_key, state.step)
+    params, opt_state, metrics = slate_step(state.params, state.opt_state, frames, key, config,
+                                            state.step)
+    return PretrainState(params, opt_state, state.step + 1), metrics
 
 
 _CHUNKS: dict = {}
 
 
 def _compiled_step(trainer: Pretrainer):
-    fn = _CHUNKS.get(("step", trainer.config))
+    fn = _CHUNKS.get(("step", trainer))
     if fn is None:
-        fn = _CHUNKS[("step", trainer.config)] = jax.jit(trainer.step)
+        fn = _CHUNKS[("step", trainer)] = jax.jit(trainer.step)
     return fn
 
 
 def _compiled_chunk(trainer: Pretrainer):
-    fn = _CHUNKS.get(("chunk", trainer.config))
+    fn = _CHUNKS.get(("chunk", trainer))
     if fn is None:
         # Donating the state saves a copy of params and optimizer state on accelerators; the
         # CPU backend cannot reuse donated buffers.
         donate = () if jax.default_backend() == "cpu" else (0,)
         fn = jax.jit(lambda state, frames: jax.lax.scan(trainer.step, state, frames),
                      donate_argnums=donate)
-        _CHUNKS[("chunk", trainer.config)] = fn
+        _CHUNKS[("chunk", trainer)] = fn
     return fn
 
 
@@ -261,8 +314,8 @@ def _eval_fn(config: SlateConfig, num_ids: int):
     """Per-pair validation metrics of a batch of consecutive frames ``(t, t + 1)``, each
     ``[B]``: on frame t ``dvae_mse``, ``cross_entropy``, ``cross_entropy_other_slots`` (the
     decoder given the slots of another frame of the batch: the gap to ``cross_entropy`` is
-    what the slots tell the decoder) and ``fg_ari`` (no dropout, the Gumbel temperature of
-    ``step``, fixed keys); and for slot pre-initialisation ``tracked`` (objects
+    what the slots tell the decoder) and ``fg_ari`` (no dropout, Gumbel temperature ``tau``,
+    fixed keys); and for slot pre-initialisation ``tracked`` (objects
     visible in both frames), ``kept`` (of those, objects whose majority slot at t + 1, with
     slot attention started from the slots of t, is their slot at t) and ``kept_random`` (the
     same with a fresh random initialisation at t + 1, the chance baseline)."""
@@ -272,11 +325,11 @@ def _eval_fn(config: SlateConfig, num_ids: int):
     def labels_of(attention, shape):
         return attention_labels(attention.reshape(-1, k, r, r), shape[1], shape[2])
 
-    def fn(params, frames, masks, next_frames, next_masks, step):
+    def fn(params, frames, masks, next_frames, next_masks, tau):
         images = preprocess(frames, r)
         key = jax.random.fold_in(jax.random.key(config.seed), 2**30)
         k_gumbel, k_slots, k_next = jax.random.split(key, 3)
-        out = model.apply(params, images, gumbel_temperature(step, config), False,
+        out = model.apply(params, images, tau, False,
                           rngs={"gumbel": k_gumbel, "slots": k_slots})
         mse = jnp.sum(jnp.square(images - out["recon"]), axis=(1, 2, 3))
         tokens = out["tokens"]
@@ -319,12 +372,15 @@ def _compiled_eval(trainer: Pretrainer):
     return get
 
 
-def evaluate(trainer: Pretrainer, params, data: FrameData, step: int) -> dict[str, float]:
+def evaluate(trainer: Pretrainer, params, data: FrameData, step: int,
+             member: int = 0) -> dict[str, float]:
     """Held-out metrics over every frame that has a next frame in the same episode (batches
     of ``eval_batch``, the last one padded): means of ``dvae_mse``, ``cross_entropy``,
     ``cross_entropy_other_slots``, ``fg_ari``; ``slot_stability`` and
     ``slot_stability_random`` (objects kept on their slot from t to t + 1 with and without slot
-    pre-initialisation, over objects seen in both)."""
+    pre-initialisation, over objects seen in both). ``params`` are one member's (``member``,
+    whose Gumbel temperature at ``step`` is used); every member is evaluated with the same
+    noise, by one compiled program."""
     c = trainer.config
     if data.masks is None:
         raise DataError(f"the validation frames of {c.task} have no object-id masks")
@@ -335,12 +391,13 @@ def evaluate(trainer: Pretrainer, params, data: FrameData, step: int) -> dict[st
     masks = np.asarray(data.masks)
     num_ids = int(masks.max()) + 1
     fn = trainer.eval_batch(max(num_ids, 2))
+    tau = gumbel_temperature(jnp.int32(step), trainer.member_config(member))
     parts: dict[str, list] = {}
     n, e = len(pairs), data.num_envs
     for start in range(0, n, c.eval_batch):
         idx = pairs[np.arange(start, start + c.eval_batch) % n]
         out = fn(params, np.asarray(data.frames[idx]), masks[idx],
-                 np.asarray(data.frames[idx + e]), masks[idx + e], jnp.int32(step))
+                 np.asarray(data.frames[idx + e]), masks[idx + e], tau)
         real = min(c.eval_batch, n - start)
         for name, value in out.items():
             parts.setdefault(name, []).append(np.asarray(value)[:real])
@@ -428,6 +485,13 @@ def parse_args(argv=None):
                         help="training steps (default: the preset's; paper: 100 epochs)")
     parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                         help="override a SlateConfig field (repeatable), e.g. --set batch_size=64")
+    parser.add_argument("--seeds", type=int, default=1,
+                        help="independent seeds (the config's seed, seed + 1, ...), vmapped "
+                        "in one compiled program; each gets a run folder under members/")
+    parser.add_argument("--sweep", action="append", default=[], metavar="FIELD=V1,V2,...",
+                        help="a grid over numeric SlateConfig fields (repeatable: the product "
+                        "of all), every point with every seed, in one compiled program, e.g. "
+                        "--sweep lr_encoder=1e-4,3e-4")
     parser.add_argument("--run-dir", default=None,
                         help="run folder (default checkpoints/slate/<Task>)")
     parser.add_argument("--resume", action="store_true",
@@ -452,6 +516,26 @@ def _build_config(args, error) -> tuple[SlateConfig, str]:
     return make_slate_config(args.task, preset, **overrides), preset
 
 
+def member_dir(run_dir: str, i: int) -> str:
+    """Run folder of sweep member ``i`` inside the sweep's folder ``run_dir``."""
+    return os.path.join(run_dir, "members", f"m{i}")
+
+
+def _clear_run(run_dir: str) -> None:
+    for name in RUN_FILES:  # only what a run writes, nothing else in the folder
+        path = os.path.join(run_dir, name)
+        if os.path.isdir(path):
+            shutil.rmtree(path)
+        elif os.path.exists(path):
+            os.remove(path)
+
+
+def _truncate_rows(path: str, step: int) -> None:
+    rows = [r for r in _rows(path) if r["step"] <= step]
+    with open(path, "w") as f:
+        f.writelines(json.dumps(r) + "\n" for r in rows)
+
+
 def main(argv=None) -> dict:
     args = parse_args(argv)
 
@@ -469,20 +553,23 @@ def main(argv=None) -> dict:
                 saved = json.load(f)
             config = SlateConfig.from_json(json.dumps(saved["config"])).validate()
             preset = saved.get("preset", "?")
+            sweep, num_seeds = saved.get("sweep", {}), saved.get("seeds", 1)
             print(f"resuming {run_dir} with its saved config")
         else:
             config, preset = _build_config(args, error)
+            if args.seeds < 1:
+                error(f"--seeds={args.seeds} must be at least 1")
+            sweep, num_seeds = parse_sweep(args.sweep, SlateConfig, error), args.seeds
             run_dir = args.run_dir or default_run_dir(config.task, preset)
             if os.path.exists(os.path.join(run_dir, "config.json")):
                 if not args.overwrite:
                     error(f"{run_dir} already holds a run; pass --resume to continue it, "
                           "--overwrite to start afresh, or --run-dir for another folder")
-                for name in RUN_FILES:  # only what a run writes, nothing else in the folder
-                    path = os.path.join(run_dir, name)
-                    if os.path.isdir(path):
-                        shutil.rmtree(path)
-                    elif os.path.exists(path):
-                        os.remove(path)
+                _clear_run(run_dir)
+        configs, seeds, points = sweep_members(config, sweep, num_seeds, config.seed)
+        members = tuple(c.replace(seed=s) for c, s in zip(configs, seeds, strict=True))
+        if len(members) == 1:
+            config, members = members[0], None
         train_data = load_or_collect(config.task, config.num_frames, config.seed, "train",
                                      args.data_root, config.collect_envs, args.recollect_data)
         val_data = load_or_collect(config.task, config.val_frames, config.seed, "val",
@@ -497,9 +584,15 @@ def main(argv=None) -> dict:
 
     os.makedirs(run_dir, exist_ok=True)
     metrics_path = os.path.join(run_dir, "metrics.jsonl")
-    trainer = Pretrainer(config)
+    trainer = Pretrainer(config, members)
+    num_members = trainer.num_members
+    member_dirs = [member_dir(run_dir, i) for i in range(num_members)] if members else []
     ckpt = Checkpointer(os.path.join(run_dir, "checkpoints"))
-    params_ckpt = Checkpointer(os.path.join(run_dir, "params"), keep=1)
+    params_ckpts = ([Checkpointer(os.path.join(run_dir, "params"), keep=1)] if not members
+                    else [Checkpointer(os.path.join(d, "params"), keep=1) for d in member_dirs])
+    device = jax.devices()[0].device_kind
+    data_meta = {"train": train_data.meta["count"], "val": val_data.meta["count"],
+                 "root": args.data_root}
     t0 = time.perf_counter()
     state = trainer.init()
     if args.resume:
@@ -510,20 +603,26 @@ def main(argv=None) -> dict:
             state = ckpt.restore(state, step)
         except ValueError as err:
             error(str(err))
-        rows = [r for r in _rows(metrics_path) if r["step"] <= step]
-        with open(metrics_path, "w") as f:
-            f.writelines(json.dumps(r) + "\n" for r in rows)
+        for path in [metrics_path] + [os.path.join(d, "metrics.jsonl") for d in member_dirs]:
+            _truncate_rows(path, step)
         print(f"restored checkpoint at step {step:,} of {config.total_steps:,}")
     else:
         with open(os.path.join(run_dir, "config.json"), "w") as f:
             json.dump({"config": json.loads(config.to_json()), "preset": preset,
-                       "device": jax.devices()[0].device_kind,
-                       "data": {"train": train_data.meta["count"],
-                                "val": val_data.meta["count"], "root": args.data_root}},
-                      f, indent=2)
+                       "device": device, "data": data_meta, "sweep": sweep,
+                       "seeds": num_seeds}, f, indent=2)
         open(metrics_path, "w").close()
+        for i, d in enumerate(member_dirs):
+            os.makedirs(d, exist_ok=True)
+            with open(os.path.join(d, "config.json"), "w") as f:
+                json.dump({"config": json.loads(members[i].to_json()), "preset": preset,
+                           "device": device, "data": data_meta,
+                           "sweep_member": {"run_dir": run_dir, "member": i,
+                                            "point": points[i], "seed": members[i].seed}},
+                          f, indent=2)
+            open(os.path.join(d, "metrics.jsonl"), "w").close()
 
-    start = int(state.step)
+    start = int(np.asarray(state.step).reshape(-1)[0])
     total = config.total_steps
     stop = total
     if args.stop_after is not None:
@@ -533,6 +632,10 @@ def main(argv=None) -> dict:
           f"resolution {config.resolution}, vocab {config.vocab_size}; {len(train_data):,} "
           f"training / {len(val_data):,} held-out frames; {total:,} steps of batch "
           f"{config.batch_size}; run folder {run_dir}", flush=True)
+    if members:
+        print(f"sweep of {len(members) // num_seeds} grid point(s) x {num_seeds} seed(s) = "
+              f"{len(members)} members in one program: {sweep or '(seeds only)'}; member "
+              f"folders {os.path.join(run_dir, 'members')}", flush=True)
 
     def next_boundary(step):
         nxt = [stop]
@@ -541,10 +644,19 @@ def main(argv=None) -> dict:
             nxt.append((step // every + 1) * every)
         return min(nxt)
 
+    def record(row: dict, i: int | None) -> None:
+        """A metrics row of the single run, or of member ``i`` (to the sweep's file, tagged,
+        and to the member's own)."""
+        if i is None:
+            _append(metrics_path, row)
+            return
+        _append(metrics_path, {**row, "member": i})
+        _append(os.path.join(member_dirs[i], "metrics.jsonl"), row)
+
     window: list[dict] = []
     t_window, steps_window = time.perf_counter(), 0
     t_train, steps_done = time.perf_counter(), 0
-    last_val: dict = {}
+    last_val: list[dict] = [{} for _ in range(num_members)]
     step = start
     while step < stop:
         n = next_boundary(step) - step
@@ -552,58 +664,105 @@ def main(argv=None) -> dict:
         frames = np.asarray(train_data.frames[idx.reshape(-1)])
         frames = frames.reshape(n, config.batch_size, *frames.shape[1:])
         state, metrics = trainer.train_chunk(state, frames)
-        metrics = jax.tree.map(np.asarray, metrics)
+        metrics = {k: np.asarray(v).reshape(n, num_members) for k, v in metrics.items()}
         step += n
         steps_window += n
         steps_done += n
-        window.append({k: v for k, v in metrics.items()})
-        if not np.all(np.isfinite(metrics["loss"])):
-            print(f"error: non-finite loss at step {step:,}; the last good checkpoint is "
-                  f"number {ckpt.latest_step()} in {ckpt.directory}", file=sys.stderr)
+        window.append(metrics)
+        finite = np.isfinite(metrics["loss"]).all(axis=0)
+        if not finite.all():
+            which = (f" (sweep members {np.flatnonzero(~finite).tolist()})" if members
+                     else "")
+            print(f"error: non-finite loss at step {step:,}{which}; the last good checkpoint "
+                  f"is number {ckpt.latest_step()} in {ckpt.directory}", file=sys.stderr)
             raise SystemExit(1)
         if step % config.log_every == 0 or step == stop:
             seconds = time.perf_counter() - t_window
-            row = {k: float(np.mean(np.concatenate([w[k] for w in window])))
-                   for k in window[0]}
-            row.update(kind="train", step=step, steps_per_s=steps_window / max(seconds, 1e-9))
-            _append(metrics_path, row)
-            eta = (total - step) / max(row["steps_per_s"], 1e-9)
-            print(f"[{_bar(step / total)}] step {step:>8,}/{total:,}  loss {row['loss']:9.3f}"
-                  f"  mse {row['dvae_mse']:8.3f}  ce {row['cross_entropy']:8.3f}  tau "
-                  f"{row['tau']:.3f}  {row['steps_per_s']:6.2f} steps/s  ETA {_duration(eta)}",
-                  flush=True)
+            rate = steps_window / max(seconds, 1e-9)
+            means = {k: np.concatenate([w[k] for w in window]).mean(axis=0) for k in window[0]}
+            for i in range(num_members):
+                row = {k: float(v[i]) for k, v in means.items()}
+                row.update(kind="train", step=step, steps_per_s=rate)
+                record(row, i if members else None)
+            eta = (total - step) / max(rate, 1e-9)
+            loss = means["loss"]
+            loss_text = (f"loss {loss[0]:9.3f}" if not members
+                         else f"loss {loss.min():9.3f}..{loss.max():.3f}")
+            print(f"[{_bar(step / total)}] step {step:>8,}/{total:,}  {loss_text}"
+                  f"  mse {means['dvae_mse'].mean():8.3f}  ce "
+                  f"{means['cross_entropy'].mean():8.3f}  tau {means['tau'].mean():.3f}  "
+                  f"{rate:6.2f} steps/s  ETA {_duration(eta)}", flush=True)
             window, t_window, steps_window = [], time.perf_counter(), 0
         if step % config.eval_every == 0 or step == total:
             t_eval = time.perf_counter()
-            last_val = evaluate(trainer, state.params, val_data, step)
-            _append(metrics_path, {"kind": "val", "step": step, **last_val})
-            print(f"    held-out at step {step:,}: FG-ARI {last_val['fg_ari']:.4f}  mse "
-                  f"{last_val['dvae_mse']:.3f}  ce {last_val['cross_entropy']:.3f} (other "
-                  f"frame's slots {last_val['cross_entropy_other_slots']:.3f})  slots kept "
-                  f"{last_val['slot_stability']:.3f} (random init "
-                  f"{last_val['slot_stability_random']:.3f})  "
-                  f"({time.perf_counter() - t_eval:.1f}s)", flush=True)
+            for i in range(num_members):
+                last_val[i] = evaluate(trainer, trainer.member(state, i).params, val_data,
+                                       step, i)
+                record({"kind": "val", "step": step, **last_val[i]}, i if members else None)
+            if not members:
+                v = last_val[0]
+                print(f"    held-out at step {step:,}: FG-ARI {v['fg_ari']:.4f}  mse "
+                      f"{v['dvae_mse']:.3f}  ce {v['cross_entropy']:.3f} (other "
+                      f"frame's slots {v['cross_entropy_other_slots']:.3f})  slots kept "
+                      f"{v['slot_stability']:.3f} (random init "
+                      f"{v['slot_stability_random']:.3f})  "
+                      f"({time.perf_counter() - t_eval:.1f}s)", flush=True)
+            else:
+                aris = "  ".join(f"m{i} {v['fg_ari']:.3f}" for i, v in enumerate(last_val))
+                print(f"    held-out FG-ARI at step {step:,}: {aris}  "
+                      f"({time.perf_counter() - t_eval:.1f}s)", flush=True)
             t_window += time.perf_counter() - t_eval
         if step % config.checkpoint_every == 0 or step == stop:
             ckpt.save(step, state)
-            params_ckpt.save(step, state.params)
+            for i, params_ckpt in enumerate(params_ckpts):
+                params_ckpt.save(step, trainer.member(state, i).params)
     train_seconds = time.perf_counter() - t_train
-    summary = {"task": config.task, "preset": preset, "run_dir": run_dir, "step": step,
-               "total_steps": total, "device": jax.devices()[0].device_kind,
-               "steps_per_s": steps_done / max(train_seconds, 1e-9),
-               "wall_s": time.perf_counter() - t0, **{f"val_{k}": v for k, v in last_val.items()}}
+
+    def summary_of(i: int, folder: str) -> dict:
+        return {"task": config.task, "preset": preset, "run_dir": folder, "step": step,
+                "total_steps": total, "device": device,
+                "steps_per_s": steps_done / max(train_seconds, 1e-9),
+                "wall_s": time.perf_counter() - t0,
+                **{f"val_{k}": v for k, v in last_val[i].items()}}
+
     if step < total:
         print(f"stopped at step {step:,} of {total:,}; continue with --resume --run-dir "
               f"{run_dir}")
-        return {**summary, "stopped_at": step}
-    rows = _rows(metrics_path)
+        return {**summary_of(0, run_dir), "stopped_at": step}
+    title = f"SLATE {config.task} ({preset})"
+    if not members:
+        summary = summary_of(0, run_dir)
+        with open(os.path.join(run_dir, "summary.json"), "w") as f:
+            json.dump(summary, f, indent=2)
+        plot_curves(_rows(metrics_path), os.path.join(run_dir, "curves.png"), title)
+        print(f"done: held-out FG-ARI {last_val[0].get('fg_ari', math.nan):.4f} after "
+              f"{step:,} steps; {summary['steps_per_s']:.2f} steps/s; parameters in "
+              f"{os.path.join(run_dir, 'params')}")
+        return summary
+    table = []
+    for i, d in enumerate(member_dirs):
+        member_summary = {**summary_of(i, d), "sweep_member": {"run_dir": run_dir, "member": i,
+                                                               "point": points[i],
+                                                               "seed": members[i].seed}}
+        with open(os.path.join(d, "summary.json"), "w") as f:
+            json.dump(member_summary, f, indent=2)
+        plot_curves(_rows(os.path.join(d, "metrics.jsonl")), os.path.join(d, "curves.png"),
+                    f"{title} member {i}: {points[i]} seed {members[i].seed}")
+        table.append({"member": i, "run_dir": d, "point": points[i], "seed": members[i].seed,
+                      "fg_ari": last_val[i].get("fg_ari", math.nan)})
+    best = max(table, key=lambda r: -math.inf if math.isnan(r["fg_ari"]) else r["fg_ari"])
+    summary = {**summary_of(best["member"], run_dir), "sweep": sweep, "seeds": num_seeds,
+               "members": table, "best": best}
     with open(os.path.join(run_dir, "summary.json"), "w") as f:
         json.dump(summary, f, indent=2)
-    plot_curves(rows, os.path.join(run_dir, "curves.png"),
-                f"SLATE {config.task} ({preset})")
-    print(f"done: held-out FG-ARI {last_val.get('fg_ari', math.nan):.4f} after {step:,} steps;"
-          f" {summary['steps_per_s']:.2f} steps/s; parameters in "
-          f"{os.path.join(run_dir, 'params')}")
+    print(f"done after {step:,} steps; {summary['steps_per_s']:.2f} steps/s for all "
+          f"{len(members)} members; held-out FG-ARI per member:")
+    for r in table:
+        print(f"  m{r['member']}: {r['fg_ari']:.4f}  {r['point'] or ''} seed {r['seed']}  "
+              f"({r['run_dir']})")
+    print(f"best: m{best['member']} (a complete SLATE run folder: copy it to "
+          f"{os.path.join(PRETRAINED_ROOT, run_name(config.task, preset))} to make it the "
+          "task's encoder)")
     return summary
 
 

@@ -28,8 +28,6 @@ colours. The printed figures and the final summary are mean and std over seeds.
 from __future__ import annotations
 
 import argparse
-import dataclasses
-import itertools
 import json
 import os
 import sys
@@ -41,7 +39,7 @@ import numpy as np
 
 import envs
 from roca_jax.checkpoint import Checkpointer
-from roca_jax.cli import default_preset, parse_overrides, parse_value
+from roca_jax.cli import default_preset, parse_overrides, parse_sweep, sweep_members
 from roca_jax.config import (
     ALGOS,
     OBS_MODES,
@@ -164,41 +162,6 @@ def find_or_pretrain_slate(config: TrainConfig, slate_overrides: list[str] = ())
     return pretrain.find_checkpoint(config.task, config.slate_preset)
 
 
-def parse_sweep(items: list[str], parser_error) -> dict[str, list]:
-    """``["lr_value=1e-4,3e-4"]`` -> ``{"lr_value": [1e-4, 3e-4]}``, fields checked."""
-    fields = {f.name: f for f in dataclasses.fields(TrainConfig)}
-    sweep = {}
-    for item in items:
-        field, sep, values = item.partition("=")
-        if not sep or not values:
-            parser_error(f"--sweep {item!r}: expected FIELD=V1,V2,...")
-        if field not in fields:
-            parser_error(f"--sweep {item!r}: unknown config field {field!r}; known: "
-                         f"{', '.join(sorted(fields))}")
-        if not fields[field].metadata.get("pytree_node", True):
-            parser_error(f"--sweep {item!r}: {field} fixes shapes or loop lengths, so it "
-                         "cannot vary inside one program; sweepable fields: " + ", ".join(
-                             n for n, f in fields.items() if f.metadata.get("pytree_node", True)))
-        parsed = [parse_value(v) for v in values.split(",")]
-        bad = [v for v in parsed if not isinstance(v, int | float) or isinstance(v, bool)]
-        if bad:
-            parser_error(f"--sweep {item!r}: values {bad} are not numbers")
-        if field in sweep:
-            parser_error(f"--sweep names {field} twice")
-        sweep[field] = parsed
-    return sweep
-
-
-def sweep_members(config: TrainConfig, sweep: dict[str, list], num_seeds: int, first_seed: int):
-    """Every (grid point, seed) pair: ``(configs, seeds, points)``, grid points outermost, so
-    all points share the same seeds."""
-    points = [dict(zip(sweep, values, strict=True))
-              for values in itertools.product(*sweep.values())] or [{}]
-    members = [(point, first_seed + s) for point in points for s in range(num_seeds)]
-    configs = [config.replace(**point).validate() for point, _ in members]
-    return configs, [seed for _, seed in members], [point for point, _ in members]
-
-
 def _finite_metrics(metrics) -> str | None:
     for name in LOSS_METRICS + ("alpha",):
         if name not in metrics:  # e.g. direct-Q ALGOs have no world-model losses
@@ -267,7 +230,7 @@ def main(argv=None) -> dict:
         else:
             config = build_config(args, error)
             num_seeds, first_seed = args.seeds, args.seed
-            sweep = parse_sweep(args.sweep, error)
+            sweep = parse_sweep(args.sweep, TrainConfig, error)
         # Everything checkable is checked before a SLATE is looked for (or pre-trained).
         config, env, env_params = prepare(config)
         if config.algo == "ocrl":
