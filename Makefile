@@ -49,6 +49,7 @@ bench: $(STAMP)
 	$(PY) -m experiments.bench_envs --out experiments/results/bench_envs_$(DEVICE).json
 	$(PY) -m experiments.bench_updates --loop --obs state slots --out experiments/results/bench_updates_$(DEVICE).json
 	$(PY) -m experiments.bench_reaching --sizes 16 1024 4096 --out experiments/results/bench_reaching_$(DEVICE).json
+	$(PY) -m experiments.bench_slate --out experiments/results/bench_slate_$(DEVICE).json
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

@@ -1,6 +1,6 @@
 """SLATE pre-training throughput: optimizer steps per second per batch size.
 
-    python -m experiments.bench_slate [--task navigation5x5] [--preset paper]
+    python -m experiments.bench_slate [--task navigation5x5] [--preset paper|quick]
         [--batch-sizes 32 64 128] [--calls 5] [--precision default bfloat16]
         [--set field=value] [--out experiments/results/bench_slate_<device>.json]
 
@@ -26,7 +26,7 @@ import numpy as np
 
 import envs
 from experiments.common import write_result
-from roca_jax.cli import parse_overrides
+from roca_jax.cli import default_preset, parse_overrides
 from roca_jax.pretrain import Pretrainer
 from roca_jax.slate import make_slate_config
 
@@ -66,7 +66,8 @@ def bench(config, frames: np.ndarray, calls: int) -> dict:
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--task", default="navigation5x5")
-    parser.add_argument("--preset", default="paper", choices=["paper", "quick"])
+    parser.add_argument("--preset", default=None, choices=["paper", "quick"],
+                        help="SLATE sizes (default: quick on a CPU, paper on an accelerator)")
     parser.add_argument("--batch-sizes", type=int, nargs="+", default=[32, 64, 128])
     parser.add_argument("--calls", type=int, default=5)
     parser.add_argument("--precision", nargs="+", default=["default"],
@@ -79,6 +80,7 @@ def main(argv=None) -> dict:
         raise SystemExit(f"error: {message}")
 
     overrides = parse_overrides(args.set, error)
+    args.preset = default_preset(args.preset)
     base = make_slate_config(args.task, args.preset, **overrides)
     frames = start_frames(base.task, 1024)
     device = jax.devices()[0].device_kind

@@ -112,6 +112,11 @@ class TrainConfig:
     #: Also keep the raw uint8 frames of ``obs`` and ``next_obs`` in the replay buffer (for
     #: variants that train an encoder online); off by default (12 KB per 64x64 frame).
     store_frames: bool = static(False)
+    #: Storage precision of the observation vectors (slots or object states) in the replay
+    #: buffer: "bfloat16" halves it (Object Reaching's paper buffer of 1M transitions x 2 x 10
+    #: slots x 192 is 15.4 GB per seed in float32); sampled batches are widened back to
+    #: float32. Raw uint8 frames are stored as they are.
+    replay_dtype: Literal["float32", "bfloat16"] = static("float32")
     num_envs: int = static(16)
     total_steps: int = static(1_000_000)  # environment steps, all parallel envs together
     prefill_steps: int = static(5_000)  # uniform-random-policy transitions before learning
@@ -209,6 +214,9 @@ class TrainConfig:
                 f"total_steps={self.total_steps} leaves no learning after prefill_steps="
                 f"{self.prefill_steps} with num_envs={self.num_envs}"
             )
+        if self.replay_dtype not in ("float32", "bfloat16"):
+            raise ValueError(
+                f"replay_dtype={self.replay_dtype!r} is not one of 'float32', 'bfloat16'")
         if self.compute_dtype not in ("float32", "bfloat16"):
             raise ValueError(
                 f"compute_dtype={self.compute_dtype!r} is not one of 'float32', 'bfloat16'"

@@ -129,6 +129,15 @@ class FrameTransition:
     next_frames: jax.Array
 
 
+def _widen_observations(batch):
+    """A sampled replay batch with observation vectors stored in bfloat16
+    (``replay_dtype``) cast back to float32; uint8 frames and float32 rows pass unchanged."""
+    inner = batch.transition if isinstance(batch, FrameTransition) else batch
+    widen = lambda x: x.astype(jnp.float32) if x.dtype == jnp.bfloat16 else x
+    inner = inner.replace(obs=widen(inner.obs), next_obs=widen(inner.next_obs))
+    return batch.replace(transition=inner) if isinstance(batch, FrameTransition) else inner
+
+
 @struct.dataclass
 class RunnerState:
     train: TrainState
@@ -320,7 +329,7 @@ class Trainer:
     def update(self, ts: TrainState, buffer_state: BufferState, key, config) -> tuple:
         m, shared = self.models, self.config.shared_world_model
         k_sample, k_critic, k_actor, k_alpha = jax.random.split(key, 4)
-        batch = self.buffer.sample(buffer_state, k_sample)
+        batch = _widen_observations(self.buffer.sample(buffer_state, k_sample))
         extra, slate_metrics = ts.extra, {}
         if self.slate_online:
             extra, batch, slate_metrics = self._slate_online_step(ts, batch, k_sample)
@@ -537,7 +546,10 @@ class Trainer:
             action = jnp.zeros((), jnp.int32)
         else:
             action = jnp.zeros((self.models.action_size,), jnp.float32)
-        tr = Transition(obs=slots[0], action=action, reward=jnp.zeros(()), next_obs=slots[0],
+        obs = slots[0]
+        if jnp.issubdtype(obs.dtype, jnp.floating):
+            obs = obs.astype(self.config.replay_dtype)
+        tr = Transition(obs=obs, action=action, reward=jnp.zeros(()), next_obs=obs,
                         terminated=jnp.zeros(()))
         if self.config.store_frames:
             tr = FrameTransition(tr, frames[0], frames[0])

@@ -86,6 +86,24 @@ def test_replay_holds_final_slots_of_finished_episodes(trainer):
     assert (moved <= 0.5 + 1e-6).all()
 
 
+def test_bfloat16_replay_halves_the_slots_and_samples_float32(trainer):
+    half = make_train(trainer.config.replace(replay_dtype="bfloat16"))
+    runner = jax.jit(half.init)(jax.random.key(1), half.config)
+    full = jax.jit(trainer.init)(jax.random.key(1), trainer.config)
+    data, ref = runner.buffer.data, full.buffer.data
+    assert data.obs.dtype == data.next_obs.dtype == jnp.bfloat16
+    assert data.obs.nbytes * 2 == ref.obs.nbytes
+    assert data.reward.dtype == jnp.float32 and data.action.dtype == jnp.int32
+    # The same prefill, rounded: cell positions and flags are exact in bfloat16.
+    np.testing.assert_array_equal(np.asarray(data.obs, np.float32), np.asarray(ref.obs))
+    batch = jax.jit(half.buffer.sample)(runner.buffer, jax.random.key(2))
+    from roca_jax.trainer import _widen_observations
+
+    wide = _widen_observations(batch)
+    assert wide.obs.dtype == wide.next_obs.dtype == jnp.float32
+    np.testing.assert_array_equal(np.asarray(wide.obs), np.asarray(batch.obs, np.float32))
+
+
 def test_polyak_moves_the_target_by_tau():
     target = {"w": jnp.array([0.0, 1.0])}
     online = {"w": jnp.array([1.0, 3.0])}
@@ -98,6 +116,7 @@ def test_polyak_moves_the_target_by_tau():
      ({"buffer_size": 8}, "buffer_size=8 cannot hold prefill_steps=16"),
      ({"total_steps": 16}, "total_steps=16 leaves no learning"),
      ({"compute_dtype": "float16"}, "compute_dtype='float16' is not one of"),
+     ({"replay_dtype": "int8"}, "replay_dtype='int8' is not one of 'float32', 'bfloat16'"),
      ({"tau": 1.5}, r"tau=1.5 must lie in \(0, 1\]"),
      ({"num_envs": 0}, "num_envs=0 must be a positive integer"),
      ({"obs_mode": "rgb"}, "obs_mode='rgb' is not one of 'state', 'slots', 'pixels'"),
