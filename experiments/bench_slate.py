@@ -7,7 +7,8 @@
 Each measurement times compiled :meth:`roca_jax.pretrain.Pretrainer.train_chunk` calls
 (``steps_per_call`` steps in one ``lax.scan`` on accelerators, one call per step on the CPU)
 on start frames of the task's environment, after one warm-up call that compiles. It reports
-steps/s and frames/s (steps x batch), the median of ``--calls`` calls. ``--precision`` runs the
+steps/s and frames/s (steps x batch, per member), the median of ``--calls`` calls;
+``--seeds N`` vmaps N members as a pre-training sweep does. ``--precision`` runs the
 same program under ``jax.default_matmul_precision`` (``default``: XLA's choice for float32,
 TF32 on recent NVIDIA cards; ``bfloat16``: one bf16 pass, ``float32``: full precision).
 """
@@ -39,8 +40,10 @@ def start_frames(task: str, count: int, seed: int = 0) -> np.ndarray:
     return np.asarray(obs)
 
 
-def bench(config, frames: np.ndarray, calls: int) -> dict:
-    trainer = Pretrainer(config)
+def bench(config, frames: np.ndarray, calls: int, seeds: int = 1) -> dict:
+    members = (tuple(config.replace(seed=config.seed + i) for i in range(seeds)) if seeds > 1
+               else None)
+    trainer = Pretrainer(config, members)
     state = trainer.init()
     s, b = config.steps_per_call, config.batch_size
     rng = np.random.default_rng(0)
@@ -58,9 +61,9 @@ def bench(config, frames: np.ndarray, calls: int) -> dict:
     if not np.all(np.isfinite(np.asarray(metrics["loss"]))):
         raise SystemExit(f"non-finite loss at batch {b}")
     seconds = statistics.median(times)
-    return {"batch_size": b, "steps_per_call": s, "first_call_s": first,
+    return {"batch_size": b, "seeds": seeds, "steps_per_call": s, "first_call_s": first,
             "steps_per_s": s / seconds, "frames_per_s": s * b / seconds,
-            "final_loss": float(np.asarray(metrics["loss"])[-1])}
+            "final_loss": np.asarray(metrics["loss"])[-1].tolist()}
 
 
 def main(argv=None) -> dict:
@@ -70,6 +73,9 @@ def main(argv=None) -> dict:
                         help="SLATE sizes (default: quick on a CPU, paper on an accelerator)")
     parser.add_argument("--batch-sizes", type=int, nargs="+", default=[32, 64, 128])
     parser.add_argument("--calls", type=int, default=5)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[1],
+                        help="vmapped members (pre-training sweeps, --seeds of the pretrain "
+                        "command line); steps/s counts steps of every member at once")
     parser.add_argument("--precision", nargs="+", default=["default"],
                         choices=["default", "bfloat16", "tensorfloat32", "float32"])
     parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE")
@@ -89,15 +95,19 @@ def main(argv=None) -> dict:
           "call", flush=True)
     rows = []
     for precision in args.precision:
-        for b in args.batch_sizes:
-            config = make_slate_config(args.task, args.preset, **{**overrides, "batch_size": b})
-            with jax.default_matmul_precision(None if precision == "default" else precision):
-                row = bench(config, frames, args.calls)
-            row["precision"] = precision
-            rows.append(row)
-            print(f"  {precision:>13} batch {b:>4}: {row['steps_per_s']:8.1f} steps/s "
-                  f"{row['frames_per_s']:10.0f} frames/s (first call {row['first_call_s']:.1f}"
-                  " s)", flush=True)
+        for seeds in args.seeds:
+            for b in args.batch_sizes:
+                config = make_slate_config(args.task, args.preset,
+                                           **{**overrides, "batch_size": b})
+                with jax.default_matmul_precision(None if precision == "default"
+                                                  else precision):
+                    row = bench(config, frames, args.calls, seeds)
+                row["precision"] = precision
+                rows.append(row)
+                print(f"  {precision:>13} seeds {seeds} batch {b:>4}: "
+                      f"{row['steps_per_s']:8.1f} steps/s "
+                      f"{row['frames_per_s']:10.0f} frames/s (first call "
+                      f"{row['first_call_s']:.1f} s)", flush=True)
     result = {"benchmark": "slate_pretrain", "task": base.task, "preset": args.preset,
               "overrides": overrides, "device": device, "backend": jax.default_backend(),
               "jax": jax.__version__, "python": platform.python_version(),
