@@ -79,14 +79,31 @@ def make_models(
 ) -> Models:
     """Models with the paper's sizes by default; ``action_in_*`` are the ablation switches of
     the action-conditioned world model (transition and reward)."""
-    gnn = dict(hidden=hidden, num_layers=num_layers, dtype=dtype)
+    return assemble_models(discrete, action_size,
+                           dict(hidden=hidden, num_layers=num_layers, dtype=dtype),
+                           embed_dim, head_hidden, action_in_edges, action_in_nodes)
+
+
+#: The module classes of :func:`assemble_models`: transition, reward, value, discrete actor,
+#: continuous actor.
+GNN_CLASSES = (TransitionModel, RewardModel, ValueModel, DiscreteActor, ContinuousActor)
+
+
+def assemble_models(discrete: bool, action_size: int, gnn: dict, embed_dim: int,
+                    head_hidden: int, action_in_edges: bool, action_in_nodes: bool,
+                    classes: tuple = GNN_CLASSES) -> Models:
+    """The five networks from ``classes`` (:data:`GNN_CLASSES` or variants with the same
+    fields): every one gets the GNN fields ``gnn``; the pooled ones (reward, value, actor) also
+    ``embed_dim`` and ``head_hidden``; the world model (transition, reward) the action
+    switches."""
+    transition, reward, value, discrete_actor, continuous_actor = classes
     pooled = dict(gnn, embed_dim=embed_dim, head_hidden=head_hidden)
     actions = dict(action_in_edges=action_in_edges, action_in_nodes=action_in_nodes)
-    actor_cls = DiscreteActor if discrete else ContinuousActor
+    actor_cls = discrete_actor if discrete else continuous_actor
     return Models(
-        transition=TransitionModel(**gnn, **actions),
-        reward=RewardModel(**pooled, **actions),
-        value=ValueModel(**pooled),
+        transition=transition(**gnn, **actions),
+        reward=reward(**pooled, **actions),
+        value=value(**pooled),
         actor=actor_cls(action_size, **pooled),
         discrete=discrete,
         action_size=action_size,

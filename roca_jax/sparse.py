@@ -44,6 +44,7 @@ from roca_jax.losses import (
     Transition,
     action_vector,
     actor_loss,
+    assemble_models,
     critic_loss,
     world_model_loss,
 )
@@ -380,17 +381,10 @@ def make_sparse_models(
     sparse = SparseConfig(sparsity, interaction_hidden, interaction_layers,
                           interaction_uses_action, edge_sample, edge_temperature)
     gnn = dict(hidden=hidden, num_layers=num_layers, sparse=sparse, dtype=dtype)
-    pooled = dict(gnn, embed_dim=embed_dim, head_hidden=head_hidden)
-    actions = dict(action_in_edges=action_in_edges, action_in_nodes=action_in_nodes)
-    actor_cls = SparseDiscreteActor if discrete else SparseContinuousActor
-    return Models(
-        transition=SparseTransitionModel(**gnn, **actions),
-        reward=SparseRewardModel(**pooled, **actions),
-        value=SparseValueModel(**pooled),
-        actor=actor_cls(action_size, **pooled),
-        discrete=discrete,
-        action_size=action_size,
-    )
+    return assemble_models(discrete, action_size, gnn, embed_dim, head_hidden, action_in_edges,
+                           action_in_nodes,
+                           (SparseTransitionModel, SparseRewardModel, SparseValueModel,
+                            SparseDiscreteActor, SparseContinuousActor))
 
 
 # ------------------------------------------------------------------------- SRICS sampling
