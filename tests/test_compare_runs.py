@@ -1,0 +1,67 @@
+"""experiments.compare_runs: curves and ranked table from training run folders."""
+
+import json
+import os
+
+import pytest
+
+from experiments.compare_runs import main
+
+
+def write_run(path, algo, returns_by_seed, sweep=None, extra=None):
+    """A run folder as roca_jax.train leaves it: ``returns_by_seed[seed]`` per evaluation at
+    1000, 2000, ... steps."""
+    os.makedirs(path)
+    with open(path / "config.json", "w") as f:
+        json.dump({"config": {"algo": algo, "task": "Navigation5x5", "obs_mode": "slots"},
+                   "seeds": len(returns_by_seed), "sweep": sweep or {}}, f)
+    with open(path / "metrics.jsonl", "w") as f:
+        for seed, returns in enumerate(returns_by_seed):
+            for i, value in enumerate(returns):
+                row = {"env_steps": 1000.0 * (i + 1), "eval_return": value, "seed": seed,
+                       **(extra or {})}
+                f.write(json.dumps(row) + "\n")
+
+
+def test_curves_are_ranked_by_their_final_mean(tmp_path):
+    write_run(tmp_path / "roca", "roca", [[-5.0, 1.0, 3.0], [-3.0, 2.0, 4.0]])
+    write_run(tmp_path / "sac", "sac_slate", [[-6.0, -4.0, -2.0], [-6.0, -2.0, 0.0]])
+    out = tmp_path / "cmp"
+    results = main([str(tmp_path / "sac"), str(tmp_path / "roca"), "--out", str(out),
+                    "--label", f"{tmp_path / 'roca'}=ROCA"])
+    by_label = {r["label"]: r for r in results}
+    assert by_label["ROCA"]["final_mean"] == 3.5 and by_label["ROCA"]["final_std"] == 0.5
+    assert by_label["ROCA"]["mean"] == [-4.0, 1.5, 3.5] and by_label["ROCA"]["seeds"] == 2
+    sac = by_label["sac_slate"]
+    assert sac["final_mean"] == -1.0 and sac["best_mean"] == -1.0
+    assert sorted(os.listdir(out)) == ["comparison.json", "comparison.md", "comparison.png"]
+    text = (out / "comparison.md").read_text().splitlines()
+    assert text[4].startswith("| 1 | ROCA | Navigation5x5 | slots | 2 | 3,000 | 3.500 +- 0.500")
+    assert text[5].startswith("| 2 | sac_slate |")
+
+
+def test_a_sweep_gives_one_curve_per_grid_point(tmp_path):
+    path = tmp_path / "sweep"
+    os.makedirs(path)
+    with open(path / "config.json", "w") as f:
+        json.dump({"config": {"algo": "roca", "task": "Navigation5x5", "obs_mode": "state"},
+                   "seeds": 1, "sweep": {"target_entropy_coef": [0.3, 0.6]}}, f)
+    with open(path / "metrics.jsonl", "w") as f:
+        for coef, value in ((0.3, 3.0), (0.6, -2.0)):
+            f.write(json.dumps({"env_steps": 1000.0, "eval_return": value, "seed": 0,
+                                "target_entropy_coef": coef}) + "\n")
+    results = main([str(path), "--out", str(tmp_path / "cmp")])
+    assert [(r["label"], r["final_mean"]) for r in results] == [
+        ("roca target_entropy_coef=0.3", 3.0), ("roca target_entropy_coef=0.6", -2.0)]
+
+
+def test_a_folder_that_is_no_run_is_named(tmp_path, capsys):
+    os.makedirs(tmp_path / "empty")
+    with pytest.raises(SystemExit) as err:
+        main([str(tmp_path / "empty"), "--out", str(tmp_path / "cmp")])
+    assert err.value.code == 2
+    assert "is not a training run folder" in capsys.readouterr().err
+    write_run(tmp_path / "r", "roca", [[1.0]])
+    with pytest.raises(SystemExit):
+        main([str(tmp_path / "r"), "--out", str(tmp_path / "cmp"), "--metric", "eval_success"])
+    assert "does not log 'eval_success'" in capsys.readouterr().err
