@@ -1,7 +1,8 @@
 """``python -m roca_jax.pretrain``: pre-train SLATE on random-policy frames of a task.
 
     python -m roca_jax.pretrain --task navigation5x5 [--preset paper|quick] [--steps N]
-        [--run-dir D] [--resume] [--set field=value] [--stop-after N]
+        [--run-dir D] [--resume] [--set field=value] [--stop-after N] [--time-limit S]
+        [--seeds N] [--sweep field=v1,v2]
 
 Data: ``num_frames`` training and ``val_frames`` held-out frames of the uniform random policy
 (independent environments), collected once into ``--data-root`` (default ``data/slate``) and
@@ -501,6 +502,10 @@ def parse_args(argv=None):
     parser.add_argument("--stop-after", type=int, default=None, metavar="N",
                         help="stop after about N steps in this invocation (rounded up to a "
                         "multiple of steps_per_call; checkpointed, continue with --resume)")
+    parser.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
+                        help="stop once this many seconds have passed since the start (at the "
+                        "end of the current chunk; checkpointed, continue with --resume): for "
+                        "machines lent for a fixed time")
     parser.add_argument("--data-root", default=os.path.join("data", "slate"),
                         help="where random-policy frames are stored and reused")
     parser.add_argument("--recollect-data", action="store_true",
@@ -537,12 +542,15 @@ def _truncate_rows(path: str, step: int) -> None:
 
 
 def main(argv=None) -> dict:
+    t_start = time.perf_counter()
     args = parse_args(argv)
 
     def error(message):
         print(f"error: {message}", file=sys.stderr)
         raise SystemExit(2)
 
+    if args.time_limit is not None and not args.time_limit > 0:
+        error(f"--time-limit={args.time_limit} must be positive")
     try:
         if args.resume:
             run_dir = args.run_dir or default_run_dir(args.task, default_preset(args.preset))
@@ -669,6 +677,8 @@ def main(argv=None) -> dict:
         steps_window += n
         steps_done += n
         window.append(metrics)
+        if args.time_limit is not None and time.perf_counter() - t_start > args.time_limit:
+            stop = step  # log, checkpoint and stop here
         finite = np.isfinite(metrics["loss"]).all(axis=0)
         if not finite.all():
             which = (f" (sweep members {np.flatnonzero(~finite).tolist()})" if members

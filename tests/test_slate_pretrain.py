@@ -85,6 +85,20 @@ def test_resume_continues_with_the_same_numbers(runs):
     jax.tree.map(np.testing.assert_array_equal, a, b)
 
 
+def test_a_time_limit_stops_after_the_chunk_with_a_checkpoint(runs, capsys):
+    tmp = runs[0]
+    out = run(tmp, "timed", "--time-limit", "1e-6")  # passed before the first chunk ends
+    assert out["stopped_at"] == 4
+    assert sorted(os.listdir(tmp / "timed" / "checkpoints")) == ["4"]
+    assert "continue with --resume --run-dir" in capsys.readouterr().out
+    strip = lambda r: [{k: v for k, v in x.items() if k != "steps_per_s"} for x in r]
+    assert strip(rows(tmp / "timed")) == strip(rows(tmp / "full"))[:2]
+    with pytest.raises(SystemExit):
+        run(tmp, "timed2", "--time-limit", "0")
+    assert "--time-limit=0.0 must be positive" in capsys.readouterr().err
+    assert not os.path.exists(tmp / "timed2")  # refused before anything was written
+
+
 def test_batches_are_epoch_permutations_fixed_by_the_step():
     config = slate_support.config()  # batch 8
     idx = batch_indices(config, 0, 32, 256)  # 32 steps = one epoch of 256 frames
