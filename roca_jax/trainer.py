@@ -157,6 +157,14 @@ def _adam(learning_rate=0.0):
     return optax.inject_hyperparams(optax.adam)(learning_rate=learning_rate)
 
 
+def _adam_step(loss_fn, params, opt_state, *args):
+    """One Adam step on ``loss_fn(params, *args) -> (loss, aux)``: ``(params, opt_state,
+    aux)`` (the learning rate is read from ``opt_state``, see :func:`_adam`)."""
+    (_, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, *args)
+    updates, opt_state = _adam().update(grads, opt_state, params)
+    return optax.apply_updates(params, updates), opt_state, aux
+
+
 def polyak(target: Params, online: Params, tau) -> Params:
     """``target <- (1 - tau) * target + tau * online``, leaf by leaf."""
     return jax.tree.map(lambda t, o: (1.0 - tau) * t + tau * o, target, online)
@@ -348,39 +356,26 @@ class Trainer:
         if self.algo == "roca_cswm":
             # The encoder learns through the contrastive world-model loss only; the other
             # losses read its inference-mode slots of the frames, detached.
-            (_, (wm_metrics, extra)), grads = jax.value_and_grad(
-                enc_lib.cswm_world_model_loss, has_aux=True)(
-                ts.wm, ts.extra, batch, jax.random.fold_in(k_sample, 1), self.pixel_encoder,
-                m, config.beta_transition, config.beta_reward)
-            upd, opt_wm = _adam().update(grads, ts.opt_wm, ts.wm)
-            wm_all = optax.apply_updates(ts.wm, upd)
+            wm_all, opt_wm, (wm_metrics, extra) = _adam_step(
+                enc_lib.cswm_world_model_loss, ts.wm, ts.opt_wm, ts.extra, batch,
+                jax.random.fold_in(k_sample, 1), self.pixel_encoder, m,
+                config.beta_transition, config.beta_reward)
             batch = enc_lib.cswm_slots_batch(self.pixel_encoder, wm_all, extra, batch)
             wm = {"transition": wm_all["transition"], "reward": wm_all["reward"]}
         else:
-            (_, wm_metrics), grads = jax.value_and_grad(wm_loss_fn, has_aux=True)(
-                ts.wm, batch, m, config.beta_transition, config.beta_reward, shared
-            )
-            upd, opt_wm = _adam().update(grads, ts.opt_wm, ts.wm)
-            wm = wm_all = optax.apply_updates(ts.wm, upd)
+            wm_all, opt_wm, wm_metrics = _adam_step(
+                wm_loss_fn, ts.wm, ts.opt_wm, batch, m, config.beta_transition,
+                config.beta_reward, shared)
+            wm = wm_all
 
-        (_, critic_metrics), grads = jax.value_and_grad(critic_loss_fn, has_aux=True)(
-            ts.values, ts.target_values, wm, ts.actor, ts.log_alpha, batch, k_critic, m,
-            config.gamma, shared, ts.target_wm,
-        )
-        upd, opt_values = _adam().update(grads, ts.opt_values, ts.values)
-        values = optax.apply_updates(ts.values, upd)
-
-        (_, actor_metrics), grads = jax.value_and_grad(actor_loss_fn, has_aux=True)(
-            ts.actor, values, wm, ts.log_alpha, batch, k_actor, m, config.gamma, shared
-        )
-        upd, opt_actor = _adam().update(grads, ts.opt_actor, ts.actor)
-        actor = optax.apply_updates(ts.actor, upd)
-
-        (_, alpha_metrics), grads = jax.value_and_grad(temperature_loss, has_aux=True)(
-            ts.log_alpha, actor, batch, k_alpha, m, self.target_entropy(config)
-        )
-        upd, opt_alpha = _adam().update(grads, ts.opt_alpha, ts.log_alpha)
-        log_alpha = optax.apply_updates(ts.log_alpha, upd)
+        values, opt_values, critic_metrics = _adam_step(
+            critic_loss_fn, ts.values, ts.opt_values, ts.target_values, wm, ts.actor,
+            ts.log_alpha, batch, k_critic, m, config.gamma, shared, ts.target_wm)
+        actor, opt_actor, actor_metrics = _adam_step(
+            actor_loss_fn, ts.actor, ts.opt_actor, values, wm, ts.log_alpha, batch, k_actor,
+            m, config.gamma, shared)
+        log_alpha, opt_alpha, alpha_metrics = self._temperature_step(ts, actor, batch,
+                                                                     k_alpha, config)
 
         ts = ts.replace(
             wm=wm_all, values=values, actor=actor, log_alpha=log_alpha,
@@ -410,40 +405,36 @@ class Trainer:
         return (extra, tr.replace(obs=obs, next_obs=next_obs),
                 {f"slate_{k}": v for k, v in metrics.items()})
 
+    def _temperature_step(self, ts: TrainState, actor, batch, key, config):
+        """The SAC temperature's Adam step against the updated ``actor``:
+        ``(log_alpha, opt_alpha, metrics)``."""
+        return _adam_step(temperature_loss, ts.log_alpha, ts.opt_alpha, actor, batch, key,
+                          self.models, self.target_entropy(config))
+
     def _update_direct_q(self, ts: TrainState, batch, k_critic, k_actor, k_alpha, config):
         """One update of a direct-Q ALGO (``DIRECT_Q_ALGOS``): both critics (with SAC-CNN's
         encoder, trained by this loss only), the actor, the temperature; Polyak targets of
         the critics (and of SAC-CNN's encoder, at the same ``tau``)."""
         m = self.models
         if self.algo == "sac_cnn":
-            (_, critic_metrics), grads = jax.value_and_grad(
-                enc_lib.sac_cnn_critic_loss, has_aux=True)(
-                ts.values, ts.target_values, ts.actor, ts.log_alpha, batch, k_critic, m,
-                self.pixel_encoder, config.gamma)
+            values, opt_values, critic_metrics = _adam_step(
+                enc_lib.sac_cnn_critic_loss, ts.values, ts.opt_values, ts.target_values,
+                ts.actor, ts.log_alpha, batch, k_critic, m, self.pixel_encoder, config.gamma)
         else:
-            (_, critic_metrics), grads = jax.value_and_grad(
-                mlp_models.direct_critic_loss, has_aux=True)(
-                ts.values, ts.target_values, ts.actor, ts.log_alpha, batch, k_critic, m,
-                config.gamma)
-        upd, opt_values = _adam().update(grads, ts.opt_values, ts.values)
-        values = optax.apply_updates(ts.values, upd)
+            values, opt_values, critic_metrics = _adam_step(
+                mlp_models.direct_critic_loss, ts.values, ts.opt_values, ts.target_values,
+                ts.actor, ts.log_alpha, batch, k_critic, m, config.gamma)
         if self.algo == "sac_cnn":
             batch = enc_lib.encode_batch(self.pixel_encoder, values["encoder"], batch)
             q_params = values["q"]
         else:
             q_params = values
 
-        (_, actor_metrics), grads = jax.value_and_grad(
-            mlp_models.direct_actor_loss, has_aux=True)(
-            ts.actor, q_params, ts.log_alpha, batch, k_actor, m)
-        upd, opt_actor = _adam().update(grads, ts.opt_actor, ts.actor)
-        actor = optax.apply_updates(ts.actor, upd)
-
-        (_, alpha_metrics), grads = jax.value_and_grad(temperature_loss, has_aux=True)(
-            ts.log_alpha, actor, batch, k_alpha, m, self.target_entropy(config)
-        )
-        upd, opt_alpha = _adam().update(grads, ts.opt_alpha, ts.log_alpha)
-        log_alpha = optax.apply_updates(ts.log_alpha, upd)
+        actor, opt_actor, actor_metrics = _adam_step(
+            mlp_models.direct_actor_loss, ts.actor, ts.opt_actor, q_params, ts.log_alpha,
+            batch, k_actor, m)
+        log_alpha, opt_alpha, alpha_metrics = self._temperature_step(ts, actor, batch,
+                                                                     k_alpha, config)
         ts = ts.replace(
             values=values, actor=actor, log_alpha=log_alpha,
             target_values=polyak(ts.target_values, values, config.tau),
