@@ -241,3 +241,16 @@ def test_the_committed_gpu_checkpoint_loads_on_this_machine():
     frames = np.zeros((2, 50, 50, 3), np.uint8)
     slots = encoder(frames, jax.random.key(0))
     assert slots.shape == (2, 6, 64) and bool(np.all(np.isfinite(np.asarray(slots))))
+
+
+def test_the_committed_quick_object_reaching_slate_serves_only_the_quick_preset():
+    repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    committed = os.path.join(repo, "pretrained", "slate", "ObjectReaching-quick")
+    assert find_checkpoint("object_reaching", "quick") == committed
+    with pytest.raises(FileNotFoundError, match="of the 'paper' preset for task 'ObjectReaching'"):
+        find_checkpoint("object_reaching", "paper")
+    encoder = SlateEncoder.from_task("object_reaching", "quick")
+    assert (encoder.config.num_slots, encoder.config.slot_size, encoder.config.resolution) == (
+        10, 32, 32)
+    slots = encoder(np.zeros((2, 64, 64, 3), np.uint8), jax.random.key(0))
+    assert slots.shape == (2, 10, 32) and bool(np.all(np.isfinite(np.asarray(slots))))
