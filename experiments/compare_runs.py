@@ -21,7 +21,7 @@ import sys
 
 import numpy as np
 
-from roca_jax.run_log import group_by_point
+from roca_jax.run_log import group_by_point, mean_std_by_step
 
 
 def load_run(run_dir: str) -> tuple[dict, list[dict]]:
@@ -44,12 +44,11 @@ def load_run(run_dir: str) -> tuple[dict, list[dict]]:
 def summarise(rows: list[dict], metric: str) -> dict:
     """Per step, mean and std over seeds of ``metric``; the final (last step) and best mean."""
     steps = sorted({r["env_steps"] for r in rows})
-    by_step = {s: [r[metric] for r in rows if r["env_steps"] == s] for s in steps}
-    means = [float(np.mean(by_step[s])) for s in steps]
-    stds = [float(np.std(by_step[s])) for s in steps]
+    mean, std = mean_std_by_step(rows, metric, steps)
+    means, stds = mean.tolist(), std.tolist()
     return {"steps": steps, "mean": means, "std": stds, "final_step": steps[-1],
             "final_mean": means[-1], "final_std": stds[-1], "best_mean": max(means),
-            "seeds": len(by_step[steps[-1]])}
+            "seeds": sum(r["env_steps"] == steps[-1] for r in rows)}
 
 
 def curves(run_dirs: list[str], metric: str, labels: dict[str, str]) -> list[dict]:

@@ -44,6 +44,7 @@ from flax import struct
 import envs
 from roca_jax.checkpoint import Checkpointer
 from roca_jax.cli import default_preset, parse_overrides, parse_sweep, sweep_members
+from roca_jax.config import stack_configs
 from roca_jax.fg_ari import fg_ari, slot_stability
 from roca_jax.slate import (
     PRESETS,
@@ -211,23 +212,15 @@ class Pretrainer:
     config: SlateConfig
     members: tuple[SlateConfig, ...] | None = None
 
-    def __post_init__(self):
-        if self.members is not None:
-            base = self.config.replace(seed=0)
-            for i, m in enumerate(self.members):
-                if jax.tree.structure(m.replace(seed=0)) != jax.tree.structure(base):
-                    raise ValueError(f"sweep member {i} differs from the base config in a "
-                                     "static field; only numeric fields and the seed may vary")
-
     @property
     def num_members(self) -> int:
         return 1 if self.members is None else len(self.members)
 
     def _stacked(self):
         """``(configs with a leading member axis, seeds [M])``; every member's seed is
-        replaced by the base seed inside the config (a static field) and passed apart."""
-        from roca_jax.config import stack_configs
-
+        replaced by the base seed inside the config (a static field) and passed apart.
+        :func:`~roca_jax.config.stack_configs` refuses members whose other static fields
+        differ."""
         configs = stack_configs([m.replace(seed=self.config.seed) for m in self.members])
         return configs, jnp.asarray([m.seed for m in self.members], jnp.uint32)
 
@@ -266,11 +259,12 @@ class Pretrainer:
             out.append(metrics)
         return state, jax.tree.map(lambda *xs: jnp.stack(xs), *out)
 
-    def member(self, state: PretrainState, i: int) -> PretrainState:
-        """Member ``i``'s state (the state itself for a single run)."""
+    def member(self, tree, i: int):
+        """Member ``i``'s part of a pytree with the member axis (``state.params``, ...); the
+        tree itself for a single run."""
         if self.members is None:
-            return state
-        return jax.tree.map(lambda x: x[i], state)
+            return tree
+        return jax.tree.map(lambda x: x[i], tree)
 
     def member_config(self, i: int) -> SlateConfig:
         return self.config if self.members is None else self.members[i]
@@ -706,7 +700,7 @@ def main(argv=None) -> dict:
         if step % config.eval_every == 0 or step == total:
             t_eval = time.perf_counter()
             for i in range(num_members):
-                last_val[i] = evaluate(trainer, trainer.member(state, i).params, val_data,
+                last_val[i] = evaluate(trainer, trainer.member(state.params, i), val_data,
                                        step, i)
                 record({"kind": "val", "step": step, **last_val[i]}, i if members else None)
             if not members:
@@ -725,7 +719,7 @@ def main(argv=None) -> dict:
         if step % config.checkpoint_every == 0 or step == stop:
             ckpt.save(step, state)
             for i, params_ckpt in enumerate(params_ckpts):
-                params_ckpt.save(step, trainer.member(state, i).params)
+                params_ckpt.save(step, trainer.member(state.params, i))
     train_seconds = time.perf_counter() - t_train
 
     def summary_of(i: int, folder: str) -> dict:

@@ -69,13 +69,18 @@ def group_by_point(rows: list[dict], swept: list[str]) -> dict[str, list[dict]]:
     return groups
 
 
+def mean_std_by_step(rows: list[dict], key: str, steps) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and std over the rows (seeds) of ``key`` at each of ``steps`` (``env_steps``)."""
+    by_step = {s: [r[key] for r in rows if r["env_steps"] == s] for s in steps}
+    return (np.array([np.mean(by_step[s]) for s in steps]),
+            np.array([np.std(by_step[s]) for s in steps]))
+
+
 def _band(ax, group, key, steps, style, color, name):
     """Mean +- std over the group's rows (seeds) of ``key`` per step; False if not logged."""
     if not all(key in r for r in group):
         return False
-    by_step = {s: [r[key] for r in group if r["env_steps"] == s] for s in steps}
-    mean = np.array([np.mean(by_step[s]) for s in steps])
-    std = np.array([np.std(by_step[s]) for s in steps])
+    mean, std = mean_std_by_step(group, key, steps)
     ax.plot(steps, mean, style, color=color, label=name)
     ax.fill_between(steps, mean - std, mean + std, alpha=0.2, color=color)
     return True
