@@ -17,9 +17,13 @@ presets (``paper``: the table of the reference; ``quick``: small enough for a 2-
 
 Choices the reference leaves open, taken from the authors' code and switchable here:
 
-* ``conv_group_norm``: every conv "block" (conv + ReLU in the reference's wording) is
-  conv without bias -> GroupNorm with one group -> ReLU, as the SLATE/OCRL ``Conv2dBlock``;
-  the last conv of each stack is a plain conv with bias and no activation.
+* ``conv_group_norm=False`` (default): every conv "block" is conv (with bias) -> ReLU, as the
+  OCRL ``Conv2dBlock``; ``True`` puts a GroupNorm with one group between a bias-free conv and
+  the ReLU, as the original SLATE code. The last conv of each stack is a plain conv with bias
+  and no activation.
+* ``decoder_variant="ocrl"`` (default): the transformer decoder as the OCRL code, down to its
+  initialisation (see :class:`SlateConfig`); ``"v1"`` is this project's first decoder, kept
+  so that parameters trained with it still load and run as trained.
 * The dVAE decoder is 1x1 block, then twice [3x3, 1x1, 1x1 blocks, 1x1 block to 4 x 64
   channels, 2x pixel shuffle], then a 1x1 conv to 3 channels (the authors' layer list).
 * ``target_tokens="sample"``: the transformer's targets are hard Gumbel samples of the dVAE
@@ -29,7 +33,6 @@ Choices the reference leaves open, taken from the authors' code and switchable h
   the exposed attention is summed over heads, so it is a distribution over slots per input.
 * ``clip_norm_type="inf"``: "gradient clipping 0.05" is the authors' ``clip_grad_norm_`` with
   their default infinity norm, over all parameters at once; ``"l2"`` clips the global L2 norm.
-* ``conv_group_norm=False`` gives the reference's literal wording, conv (with bias) + ReLU.
 
 Images enter the model as float32 in [0, 1] at ``resolution``; :func:`preprocess` turns the
 environment's uint8 frames into that (bicubic resize inside jit).
@@ -55,6 +58,16 @@ from roca_jax.fields import static
 _xavier = nn.initializers.xavier_uniform()
 _kaiming = nn.initializers.variance_scaling(2.0, "fan_in", "uniform")
 LN_EPS = 1e-5  # torch's LayerNorm / GroupNorm default
+
+
+def _xavier_gain(gain: float):
+    """torch's ``xavier_uniform_(w, gain)``: bound ``gain * sqrt(6 / (fan_in + fan_out))``."""
+    return nn.initializers.variance_scaling(gain * gain, "fan_avg", "uniform")
+
+
+def _uniform(bound: float):
+    return lambda key, shape, dtype=jnp.float32: jax.random.uniform(key, shape, dtype, -bound,
+                                                                    bound)
 
 
 # ------------------------------------------------------------------------------- config
@@ -87,7 +100,18 @@ class SlateConfig:
     decoder_heads: int = static(4)
     ffn_multiplier: int = static(4)
     dropout: float = static(0.1)
-    conv_group_norm: bool = static(True)
+    #: False (the OCRL code the paper used): every conv block is conv (with bias) + ReLU;
+    #: True: conv without bias -> GroupNorm with one group -> ReLU (the original SLATE code).
+    conv_group_norm: bool = static(False)
+    #: The transformer decoder's details. ``"ocrl"`` (the OCRL code the paper used): the first
+    #: block puts its LayerNorm's output into the residual stream, every residual branch's
+    #: output projection (attention out, FFN out) starts at xavier gain
+    #: ``(3 * decoder_blocks) ** -0.5``, the token dictionary at N(0, 1), the learned positions
+    #: at a standard normal truncated to [-2, 2], the BOS token at xavier over a
+    #: ``(1, 1, d)`` tensor. ``"v1"``: the decoder of configs written before this field
+    #: existed (every block pre-LN with a plain residual, xavier gain 1, xavier dictionary,
+    #: positions with std 0.02); a saved config without the field loads as ``"v1"``.
+    decoder_variant: Literal["ocrl", "v1"] = static("ocrl")
     #: True: straight-through hard Gumbel samples feed the dVAE decoder; False (the paper's
     #: setting): soft Gumbel-softmax.
     hard_gumbel: bool = static(False)
@@ -162,6 +186,9 @@ class SlateConfig:
         if self.target_tokens not in ("sample", "argmax"):
             raise ValueError(f"target_tokens={self.target_tokens!r} is not one of 'sample', "
                              "'argmax'")
+        if self.decoder_variant not in ("ocrl", "v1"):
+            raise ValueError(f"decoder_variant={self.decoder_variant!r} is not one of 'ocrl', "
+                             "'v1'")
         if self.clip_norm_type not in ("inf", "l2"):
             raise ValueError(f"clip_norm_type={self.clip_norm_type!r} is not one of 'inf', "
                              "'l2'")
@@ -184,6 +211,9 @@ class SlateConfig:
         unknown = sorted(set(data) - known)
         if unknown:
             raise ValueError(f"unknown SLATE config fields {unknown}; known: {sorted(known)}")
+        # Written before these fields existed: keep the model those runs trained.
+        data.setdefault("decoder_variant", "v1")
+        data.setdefault("conv_group_norm", True)
         return cls(**data)
 
 
@@ -473,8 +503,7 @@ class SlotEncoder(nn.Module):
         x = nn.Dense(self.cnn_channels, kernel_init=_kaiming, name="input_mlp_in")(x)
         x = nn.Dense(self.cnn_channels, kernel_init=_xavier, name="input_mlp_out")(nn.relu(x))
         # torch's xavier_uniform on a (1, 1, D) parameter: bound sqrt(6 / (D + D)).
-        bound = math.sqrt(3.0 / self.slot_size)
-        init = lambda key, shape: jax.random.uniform(key, shape, jnp.float32, -bound, bound)
+        init = _uniform(math.sqrt(3.0 / self.slot_size))
         mu = self.param("slot_mu", init, (1, 1, self.slot_size))
         log_sigma = self.param("slot_log_sigma", init, (1, 1, self.slot_size))
         def draw():
@@ -504,11 +533,13 @@ class MultiHeadAttention(nn.Module):
     d_model: int
     num_heads: int
     dropout: float = 0.0
+    out_gain: float = 1.0  # xavier gain of the output projection
 
     @nn.compact
     def __call__(self, q, kv, mask=None, deterministic=True):
         d, h = self.d_model, self.num_heads
-        dense = lambda name: nn.Dense(d, use_bias=False, kernel_init=_xavier, name=name)
+        dense = lambda name, init=_xavier: nn.Dense(d, use_bias=False, kernel_init=init,
+                                                    name=name)
         b, lq, lk = q.shape[0], q.shape[1], kv.shape[1]
         qh = dense("q")(q).reshape(b, lq, h, d // h) * (d // h) ** -0.5
         kh = dense("k")(kv).reshape(b, lk, h, d // h)
@@ -519,30 +550,39 @@ class MultiHeadAttention(nn.Module):
         weights = jax.nn.softmax(logits, axis=-1)
         weights = nn.Dropout(self.dropout)(weights, deterministic=deterministic)
         out = jnp.einsum("bhqk,bkhe->bqhe", weights, vh).reshape(b, lq, d)
-        return nn.Dropout(self.dropout)(dense("o")(out), deterministic=deterministic)
+        out = dense("o", _xavier_gain(self.out_gain))(out)
+        return nn.Dropout(self.dropout)(out, deterministic=deterministic)
 
 
 class DecoderBlock(nn.Module):
     """Pre-LN block: causal self-attention, cross-attention to the slots, FFN (4 x d_model,
-    ReLU, dropout), each residual. ``x: [B, L, d]``, ``slots: [B, K, d]`` -> ``[B, L, d]``."""
+    ReLU, dropout), each residual. ``x: [B, L, d]``, ``slots: [B, K, d]`` -> ``[B, L, d]``.
+
+    ``norm_input``: the self-attention's LayerNorm output replaces ``x`` in the residual stream
+    (the first block of the OCRL decoder); ``gain``: xavier gain of the residual branches'
+    output projections."""
 
     d_model: int
     num_heads: int
     ffn_multiplier: int = 4
     dropout: float = 0.1
+    gain: float = 1.0
+    norm_input: bool = False
 
     @nn.compact
     def __call__(self, x, slots, deterministic=True):
         causal = jnp.tril(jnp.ones((x.shape[1], x.shape[1]), bool))
         y = nn.LayerNorm(epsilon=LN_EPS, name="self_attn_norm")(x)
-        x = x + MultiHeadAttention(self.d_model, self.num_heads, self.dropout,
+        if self.norm_input:
+            x = y
+        x = x + MultiHeadAttention(self.d_model, self.num_heads, self.dropout, self.gain,
                                    name="self_attn")(y, y, causal, deterministic)
         y = nn.LayerNorm(epsilon=LN_EPS, name="cross_attn_norm")(x)
-        x = x + MultiHeadAttention(self.d_model, self.num_heads, self.dropout,
+        x = x + MultiHeadAttention(self.d_model, self.num_heads, self.dropout, self.gain,
                                    name="cross_attn")(y, slots, None, deterministic)
         y = nn.LayerNorm(epsilon=LN_EPS, name="ffn_norm")(x)
         y = nn.Dense(self.ffn_multiplier * self.d_model, kernel_init=_kaiming, name="ffn_in")(y)
-        y = nn.Dense(self.d_model, kernel_init=_xavier, name="ffn_out")(nn.relu(y))
+        y = nn.Dense(self.d_model, kernel_init=_xavier_gain(self.gain), name="ffn_out")(nn.relu(y))
         return x + nn.Dropout(self.dropout)(y, deterministic=deterministic)
 
 
@@ -551,7 +591,9 @@ class TokenDecoder(nn.Module):
 
     ``tokens: [B, N]`` int (the hard tokens in raster order), ``slots: [B, K, d_model]``
     -> logits ``[B, N, vocab]``, where position ``i`` predicts token ``i`` from BOS and tokens
-    ``< i`` (the input is ``[BOS, tokens[:-1]]`` plus learned positions, with dropout)."""
+    ``< i`` (the input is ``[BOS, tokens[:-1]]`` plus learned positions, with dropout).
+
+    ``variant``: ``"ocrl"`` or ``"v1"``, see :attr:`SlateConfig.decoder_variant`."""
 
     vocab_size: int
     num_tokens: int
@@ -560,20 +602,34 @@ class TokenDecoder(nn.Module):
     num_heads: int = 4
     ffn_multiplier: int = 4
     dropout: float = 0.1
+    variant: str = "ocrl"
 
     @nn.compact
     def __call__(self, tokens, slots, deterministic=True):
         b, n = tokens.shape
-        embed = nn.Embed(self.vocab_size, self.d_model, embedding_init=_xavier,
+        d = self.d_model
+        ocrl = self.variant == "ocrl"
+        if ocrl:
+            # torch's defaults: Embedding N(0, 1); trunc_normal_ (a standard normal cut at
+            # +-2, as jax's truncated_normal(1.0)); xavier on a (1, 1, d) tensor: fans d, d.
+            dict_init = nn.initializers.normal(1.0)
+            pos_init = nn.initializers.truncated_normal(1.0)
+            bos_init = _uniform(math.sqrt(3.0 / d))
+            gain = (3 * self.num_blocks) ** -0.5
+        else:
+            dict_init, pos_init, bos_init = (_xavier, nn.initializers.truncated_normal(0.02),
+                                             _xavier)
+            gain = 1.0
+        embed = nn.Embed(self.vocab_size, d, embedding_init=dict_init,
                          name="dictionary")(tokens[:, :-1])
-        bos = self.param("bos", _xavier, (1, 1, self.d_model))
-        x = jnp.concatenate([jnp.broadcast_to(bos, (b, 1, self.d_model)), embed], axis=1)
-        pos = self.param("positions", nn.initializers.truncated_normal(0.02),
-                         (1, self.num_tokens, self.d_model))
+        bos = self.param("bos", bos_init, (1, 1, d))
+        x = jnp.concatenate([jnp.broadcast_to(bos, (b, 1, d)), embed], axis=1)
+        pos = self.param("positions", pos_init, (1, self.num_tokens, d))
         x = nn.Dropout(self.dropout)(x + pos[:, :n], deterministic=deterministic)
         for i in range(self.num_blocks):
-            x = DecoderBlock(self.d_model, self.num_heads, self.ffn_multiplier, self.dropout,
-                             name=f"block_{i}")(x, slots, deterministic)
+            x = DecoderBlock(d, self.num_heads, self.ffn_multiplier, self.dropout, gain,
+                             norm_input=ocrl and i == 0, name=f"block_{i}")(x, slots,
+                                                                           deterministic)
         x = nn.LayerNorm(epsilon=LN_EPS, name="final_norm")(x)
         return nn.Dense(self.vocab_size, use_bias=False, kernel_init=_xavier, name="out")(x)
 
@@ -597,7 +653,7 @@ class Slate(nn.Module):
         self.slot_proj = nn.Dense(c.d_model, use_bias=False, kernel_init=_xavier)
         self.decoder = TokenDecoder(c.vocab_size, c.token_grid ** 2, c.d_model,
                                     c.decoder_blocks, c.decoder_heads, c.ffn_multiplier,
-                                    c.dropout)
+                                    c.dropout, c.decoder_variant)
 
     def __call__(self, images, tau, train: bool = True, init_slots=None):
         """``images [B, R, R, 3]`` in [0, 1] -> dict of ``log_probs [B, G, G, V]``,

@@ -278,3 +278,69 @@ def test_config_json_round_trip():
     with pytest.raises(ValueError, match=r"unknown SLATE config fields \['bogus'\]"):
         SlateConfig.from_json(json.dumps(data))
     assert {f.name for f in dataclasses.fields(SlateConfig)} == set(json.loads(c.to_json()))
+
+
+def test_the_default_model_follows_the_ocrl_code():
+    """No GroupNorm in conv blocks (conv with bias + ReLU), and the decoder's torch-default
+    initialisation: dictionary N(0, 1), positions a standard normal cut at +-2, residual
+    output projections at xavier gain (3 * blocks) ** -0.5, BOS xavier over fans d and d."""
+    config = make_slate_config("navigation5x5", "paper")
+    assert not config.conv_group_norm and config.decoder_variant == "ocrl"
+    p = init_params(config, jax.random.key(0))["params"]
+    block = p["encoder"]["cnn"]["block_0"]
+    assert sorted(block) == ["conv"] and sorted(block["conv"]) == ["bias", "kernel"]
+    assert sorted(p["dvae"]["enc_layers_0"]) == ["conv"]
+    dec = p["decoder"]
+    assert abs(float(np.std(dec["dictionary"]["embedding"])) - 1.0) < 0.05
+    pos = np.asarray(dec["positions"])
+    assert np.abs(pos).max() <= 2.0 and abs(pos.std() - 0.8796) < 0.02
+    gain, d = 12 ** -0.5, 128
+    # xavier-uniform with gain g on (fan_in, fan_out): std g * sqrt(2 / (fan_in + fan_out)).
+    for name, shape in (("self_attn", (d, d)), ("cross_attn", (d, d))):
+        w = np.asarray(dec["block_1"][name]["o"]["kernel"])
+        assert w.shape == shape
+        np.testing.assert_allclose(w.std(), gain * np.sqrt(2 / (2 * d)), rtol=0.05)
+    np.testing.assert_allclose(np.asarray(dec["block_3"]["ffn_out"]["kernel"]).std(),
+                               gain * np.sqrt(2 / (5 * d)), rtol=0.05)
+    np.testing.assert_allclose(np.asarray(dec["block_0"]["self_attn"]["q"]["kernel"]).std(),
+                               np.sqrt(2 / (2 * d)), rtol=0.05)  # gain 1 elsewhere
+    bos = np.asarray(dec["bos"])
+    assert np.abs(bos).max() <= np.sqrt(3 / d) and np.abs(bos).max() > 0.8 * np.sqrt(3 / d)
+    legacy = init_params(make_slate_config("navigation5x5", "paper", decoder_variant="v1",
+                                           conv_group_norm=True), jax.random.key(0))["params"]
+    assert sorted(legacy["encoder"]["cnn"]["block_0"]) == ["conv", "norm"]
+    assert float(np.std(legacy["decoder"]["positions"])) < 0.03
+
+
+def test_the_ocrl_decoder_puts_the_first_normalised_input_in_the_residual_stream():
+    tokens = jnp.array([[1, 2, 3, 4, 5, 6]]) % 8
+    slots = jax.random.normal(jax.random.key(0), (1, 3, 8))
+    outs = {}
+    for variant in ("ocrl", "v1"):
+        dec = TokenDecoder(vocab_size=8, num_tokens=6, d_model=8, num_blocks=1, num_heads=2,
+                           dropout=0.0, variant=variant)
+        params = dec.init(jax.random.key(1), tokens, slots)
+        outs[variant] = (dec, params)
+    dec, params = outs["ocrl"]
+    # The same parameters through both variants: only the first block's residual differs,
+    # so scaling the input embeddings (dictionary, BOS, positions) by 10 leaves the "ocrl"
+    # output unchanged up to LayerNorm's epsilon, but not the "v1" one.
+    scaled = jax.tree_util.tree_map_with_path(
+        lambda path, x: x * 10.0 if any(getattr(k, "key", None) in ("dictionary", "bos",
+                                                                       "positions")
+                                        for k in path) else x, params)
+    base, big = dec.apply(params, tokens, slots), dec.apply(scaled, tokens, slots)
+    np.testing.assert_allclose(big, base, rtol=1e-3, atol=1e-3)
+    v1 = TokenDecoder(vocab_size=8, num_tokens=6, d_model=8, num_blocks=1, num_heads=2,
+                      dropout=0.0, variant="v1")
+    assert not np.allclose(v1.apply(scaled, tokens, slots), v1.apply(params, tokens, slots),
+                           rtol=1e-2, atol=1e-2)
+
+
+def test_a_saved_config_without_the_new_fields_loads_the_model_it_trained():
+    data = json.loads(make_slate_config("navigation3x3", "quick").to_json())
+    del data["decoder_variant"], data["conv_group_norm"]
+    back = SlateConfig.from_json(json.dumps(data))
+    assert back.decoder_variant == "v1" and back.conv_group_norm
+    with pytest.raises(ValueError, match="decoder_variant='torch' is not one of 'ocrl', 'v1'"):
+        make_slate_config("navigation5x5", decoder_variant="torch")

@@ -11,14 +11,18 @@ import pytest
 import slate_support
 
 from roca_jax.pretrain import (
+    Pretrainer,
     batch_indices,
     checkpoint_candidates,
     default_run_dir,
+    evaluate,
     find_checkpoint,
     load_params,
     main,
+    val_envs,
 )
 from roca_jax.slate import SlateEncoder, make_slate_config
+from roca_jax.slate_data import load_or_collect
 
 
 def run(tmp, name, *extra):
@@ -254,3 +258,19 @@ def test_the_committed_quick_object_reaching_slate_serves_only_the_quick_preset(
         10, 32, 32)
     slots = encoder(np.zeros((2, 64, 64, 3), np.uint8), jax.random.key(0))
     assert slots.shape == (2, 10, 32) and bool(np.all(np.isfinite(np.asarray(slots))))
+
+
+def test_the_committed_quick_slate_reproduces_its_recorded_held_out_metrics(tmp_path):
+    """``pretrained/slate/Navigation5x5-quick`` predates the OCRL decoder and conv-block
+    defaults: loaded through its own config it must still compute what it recorded."""
+    repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    committed = os.path.join(repo, "pretrained", "slate", "Navigation5x5-quick")
+    config, params = load_params(committed)
+    assert config.decoder_variant == "v1" and config.conv_group_norm
+    val = load_or_collect(config.task, config.val_frames, config.seed, "val", str(tmp_path),
+                          val_envs(config), verbose=False)
+    got = evaluate(Pretrainer(config), params, val, 1500)
+    with open(os.path.join(committed, "summary.json")) as f:
+        recorded = json.load(f)
+    for name in ("dvae_mse", "cross_entropy", "cross_entropy_other_slots", "fg_ari"):
+        np.testing.assert_allclose(got[name], recorded[f"val_{name}"], rtol=1e-4)
