@@ -21,9 +21,10 @@ Choices the reference leaves open, taken from the authors' code and switchable h
   OCRL ``Conv2dBlock``; ``True`` puts a GroupNorm with one group between a bias-free conv and
   the ReLU, as the original SLATE code. The last conv of each stack is a plain conv with bias
   and no activation.
-* ``decoder_variant="ocrl"`` (default): the transformer decoder as the OCRL code, down to its
-  initialisation (see :class:`SlateConfig`); ``"v1"`` is this project's first decoder, kept
-  so that parameters trained with it still load and run as trained.
+* ``decoder_variant="ocrl"``, ``encoder_variant="ocrl"`` (defaults): the transformer decoder
+  and the slot encoder as the OCRL code, down to their initialisation (see
+  :class:`SlateConfig`); ``"v1"`` is this project's first version, kept so that parameters
+  trained with it still load and run as trained.
 * The dVAE decoder is 1x1 block, then twice [3x3, 1x1, 1x1 blocks, 1x1 block to 4 x 64
   channels, 2x pixel shuffle], then a 1x1 conv to 3 channels (the authors' layer list).
 * ``target_tokens="sample"``: the transformer's targets are hard Gumbel samples of the dVAE
@@ -112,6 +113,13 @@ class SlateConfig:
     #: existed (every block pre-LN with a plain residual, xavier gain 1, xavier dictionary,
     #: positions with std 0.02); a saved config without the field loads as ``"v1"``.
     decoder_variant: Literal["ocrl", "v1"] = static("ocrl")
+    #: The encoder's details. ``"ocrl"``: slot attention's GRU is torch's ``GRUCell`` (one
+    #: input and one recurrent matrix over the three gates, xavier and orthogonal over the
+    #: whole matrix, zero biases, as the authors' ``gru_cell``), and the position embedding's
+    #: 1x1 conv starts at torch's default (weights and bias uniform in ``+-1 / sqrt(4)``).
+    #: ``"v1"``: flax's ``GRUCell`` (xavier and orthogonal per gate) and a xavier position
+    #: embedding without bias init; a saved config without the field loads as ``"v1"``.
+    encoder_variant: Literal["ocrl", "v1"] = static("ocrl")
     #: True: straight-through hard Gumbel samples feed the dVAE decoder; False (the paper's
     #: setting): soft Gumbel-softmax.
     hard_gumbel: bool = static(False)
@@ -186,9 +194,9 @@ class SlateConfig:
         if self.target_tokens not in ("sample", "argmax"):
             raise ValueError(f"target_tokens={self.target_tokens!r} is not one of 'sample', "
                              "'argmax'")
-        if self.decoder_variant not in ("ocrl", "v1"):
-            raise ValueError(f"decoder_variant={self.decoder_variant!r} is not one of 'ocrl', "
-                             "'v1'")
+        for name in ("decoder_variant", "encoder_variant"):
+            if getattr(self, name) not in ("ocrl", "v1"):
+                raise ValueError(f"{name}={getattr(self, name)!r} is not one of 'ocrl', 'v1'")
         if self.clip_norm_type not in ("inf", "l2"):
             raise ValueError(f"clip_norm_type={self.clip_norm_type!r} is not one of 'inf', "
                              "'l2'")
@@ -213,6 +221,7 @@ class SlateConfig:
             raise ValueError(f"unknown SLATE config fields {unknown}; known: {sorted(known)}")
         # Written before these fields existed: keep the model those runs trained.
         data.setdefault("decoder_variant", "v1")
+        data.setdefault("encoder_variant", "v1")
         data.setdefault("conv_group_norm", True)
         return cls(**data)
 
@@ -407,6 +416,7 @@ class CNNEncoder(nn.Module):
     layers: int = 4
     kernel: int = 5
     group_norm: bool = True
+    torch_pos_init: bool = False  # torch's Conv2d default init for the position embedding
 
     @nn.compact
     def __call__(self, images):
@@ -415,7 +425,34 @@ class CNNEncoder(nn.Module):
             x = ConvBlock(self.channels, self.kernel, 1, self.group_norm, name=f"block_{i}")(x)
         x = _plain_conv(self.channels, self.kernel, f"conv_{self.layers - 1}")(x)
         ramps = position_ramps(x.shape[-3], x.shape[-2])
-        return x + nn.Dense(self.channels, kernel_init=_xavier, name="pos_embed")(ramps)
+        if self.torch_pos_init:  # kaiming_uniform(a=sqrt(5)) and bias: both +-1/sqrt(fan_in)
+            init = dict(kernel_init=_uniform(0.5), bias_init=_uniform(0.5))
+        else:
+            init = dict(kernel_init=_xavier)
+        return x + nn.Dense(self.channels, name="pos_embed", **init)(ramps)
+
+
+class TorchGRUCell(nn.Module):
+    """torch's ``GRUCell`` as the authors initialise it: ``(h [..., D], x [..., F]) -> (h',
+    h')``. One input matrix ``w_ih [F, 3D]`` and one recurrent ``w_hh [D, 3D]`` (gates r, z,
+    n), xavier-uniform and orthogonal over the whole matrix, biases ``b_ih``, ``b_hh`` at 0;
+    ``n = tanh(x W_in + b_in + r * (h W_hn + b_hn))``, ``h' = (1 - z) n + z h``."""
+
+    features: int
+
+    @nn.compact
+    def __call__(self, h, x):
+        d = self.features
+        w_ih = self.param("w_ih", _xavier, (x.shape[-1], 3 * d))
+        w_hh = self.param("w_hh", nn.initializers.orthogonal(), (d, 3 * d))
+        b_ih = self.param("b_ih", nn.initializers.zeros, (3 * d,))
+        b_hh = self.param("b_hh", nn.initializers.zeros, (3 * d,))
+        gi, gh = x @ w_ih + b_ih, h @ w_hh + b_hh
+        r = jax.nn.sigmoid(gi[..., :d] + gh[..., :d])
+        z = jax.nn.sigmoid(gi[..., d:2 * d] + gh[..., d:2 * d])
+        n = jnp.tanh(gi[..., 2 * d:] + r * gh[..., 2 * d:])
+        h = (1.0 - z) * n + z * h
+        return h, h
 
 
 class SlotAttention(nn.Module):
@@ -435,6 +472,7 @@ class SlotAttention(nn.Module):
     num_iterations: int
     num_heads: int = 1
     epsilon: float = 1e-8
+    torch_gru: bool = False  # TorchGRUCell instead of flax's GRUCell
 
     @nn.compact
     def __call__(self, inputs, slots):
@@ -448,7 +486,8 @@ class SlotAttention(nn.Module):
         norm_slots = nn.LayerNorm(epsilon=LN_EPS, name="norm_slots")
         norm_mlp = nn.LayerNorm(epsilon=LN_EPS, name="norm_mlp")
         project_q = nn.Dense(d, use_bias=False, kernel_init=_xavier, name="project_q")
-        gru = nn.GRUCell(d, kernel_init=_xavier, name="gru")
+        gru = (TorchGRUCell(d, name="gru") if self.torch_gru
+               else nn.GRUCell(d, kernel_init=_xavier, name="gru"))
         mlp_in = nn.Dense(self.mlp_hidden, kernel_init=_kaiming, name="mlp_in")
         mlp_out = nn.Dense(d, kernel_init=_xavier, name="mlp_out")
 
@@ -492,11 +531,13 @@ class SlotEncoder(nn.Module):
     cnn_layers: int = 4
     cnn_kernel: int = 5
     group_norm: bool = True
+    variant: str = "ocrl"  # SlateConfig.encoder_variant
 
     @nn.compact
     def __call__(self, images, init_slots=None, reinit=None):
+        ocrl = self.variant == "ocrl"
         x = CNNEncoder(self.cnn_channels, self.cnn_layers, self.cnn_kernel, self.group_norm,
-                       name="cnn")(images)
+                       torch_pos_init=ocrl, name="cnn")(images)
         b = x.shape[0]
         x = x.reshape(b, -1, x.shape[-1])
         x = nn.LayerNorm(epsilon=LN_EPS, name="input_norm")(x)
@@ -522,7 +563,8 @@ class SlotEncoder(nn.Module):
             if reinit is not None:
                 slots = jnp.where(jnp.reshape(reinit, (b, 1, 1)), draw(), slots)
         return SlotAttention(self.slot_size, self.mlp_hidden, self.num_iterations,
-                             self.num_heads, self.epsilon, name="slot_attention")(x, slots)
+                             self.num_heads, self.epsilon, torch_gru=ocrl,
+                             name="slot_attention")(x, slots)
 
 
 class MultiHeadAttention(nn.Module):
@@ -649,7 +691,7 @@ class Slate(nn.Module):
         self.encoder = SlotEncoder(c.num_slots, c.slot_size, c.slot_mlp_hidden,
                                    c.num_iterations, c.slot_heads, c.slot_epsilon,
                                    c.cnn_channels, c.cnn_layers, c.cnn_kernel,
-                                   c.conv_group_norm)
+                                   c.conv_group_norm, c.encoder_variant)
         self.slot_proj = nn.Dense(c.d_model, use_bias=False, kernel_init=_xavier)
         self.decoder = TokenDecoder(c.vocab_size, c.token_grid ** 2, c.d_model,
                                     c.decoder_blocks, c.decoder_heads, c.ffn_multiplier,

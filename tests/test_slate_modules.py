@@ -16,6 +16,7 @@ from roca_jax.slate import (
     SlateConfig,
     SlotAttention,
     TokenDecoder,
+    TorchGRUCell,
     encode,
     encode_jit,
     gumbel_softmax,
@@ -339,8 +340,45 @@ def test_the_ocrl_decoder_puts_the_first_normalised_input_in_the_residual_stream
 
 def test_a_saved_config_without_the_new_fields_loads_the_model_it_trained():
     data = json.loads(make_slate_config("navigation3x3", "quick").to_json())
-    del data["decoder_variant"], data["conv_group_norm"]
+    del data["decoder_variant"], data["encoder_variant"], data["conv_group_norm"]
     back = SlateConfig.from_json(json.dumps(data))
     assert back.decoder_variant == "v1" and back.conv_group_norm
+    assert back.encoder_variant == "v1"
+    with pytest.raises(ValueError, match="encoder_variant='x' is not one of 'ocrl', 'v1'"):
+        make_slate_config("navigation5x5", encoder_variant="x")
     with pytest.raises(ValueError, match="decoder_variant='torch' is not one of 'ocrl', 'v1'"):
         make_slate_config("navigation5x5", decoder_variant="torch")
+
+
+def test_torch_gru_cell_computes_torchs_gru_equations_from_joint_matrices():
+    cell = TorchGRUCell(3)
+    h = jnp.array([[0.5, -1.0, 0.25]])
+    x = jnp.array([[1.0, 2.0]])
+    params = cell.init(jax.random.key(0), h, x)["params"]
+    w_ih, w_hh = np.asarray(params["w_ih"]), np.asarray(params["w_hh"])
+    assert w_ih.shape == (2, 9) and w_hh.shape == (3, 9)
+    # torch's orthogonal_ on the (3D, D) matrix: its D columns are orthonormal.
+    np.testing.assert_allclose(w_hh @ w_hh.T, np.eye(3), atol=1e-5)
+    assert np.abs(w_ih).max() <= np.sqrt(6 / (2 + 9))  # xavier over the joint matrix
+    params = {**params, "b_ih": jnp.arange(9.0) / 10, "b_hh": -jnp.arange(9.0) / 20}
+    new, out = cell.apply({"params": params}, h, x)
+    gi = np.asarray(x) @ w_ih + np.arange(9.0) / 10
+    gh = np.asarray(h) @ w_hh - np.arange(9.0) / 20
+    sig = lambda v: 1 / (1 + np.exp(-v))
+    r, z = sig(gi[:, :3] + gh[:, :3]), sig(gi[:, 3:6] + gh[:, 3:6])
+    n = np.tanh(gi[:, 6:] + r * gh[:, 6:])
+    np.testing.assert_allclose(new, (1 - z) * n + z * np.asarray(h), rtol=1e-5)
+    np.testing.assert_array_equal(new, out)
+
+
+def test_the_ocrl_encoder_uses_torchs_gru_and_position_embedding_init():
+    p = init_params(make_slate_config("navigation5x5", "paper"), jax.random.key(0))["params"]
+    enc = p["encoder"]
+    assert sorted(enc["slot_attention"]["gru"]) == ["b_hh", "b_ih", "w_hh", "w_ih"]
+    pos = enc["cnn"]["pos_embed"]
+    for leaf in (pos["kernel"], pos["bias"]):  # torch's Conv2d default: +-1/sqrt(4)
+        assert 0.4 < float(np.abs(leaf).max()) <= 0.5
+    legacy = init_params(make_slate_config("navigation5x5", "paper", encoder_variant="v1"),
+                         jax.random.key(0))["params"]["encoder"]
+    assert sorted(legacy["slot_attention"]["gru"]) == ["hn", "hr", "hz", "in", "ir", "iz"]
+    np.testing.assert_array_equal(legacy["cnn"]["pos_embed"]["bias"], 0.0)
