@@ -118,7 +118,7 @@ class SlateConfig:
     #: whole matrix, zero biases, as the authors' ``gru_cell``), and the position embedding's
     #: 1x1 conv starts at torch's default (weights and bias uniform in ``+-1 / sqrt(4)``).
     #: ``"v1"``: flax's ``GRUCell`` (xavier and orthogonal per gate) and a xavier position
-    #: embedding without bias init; a saved config without the field loads as ``"v1"``.
+    #: embedding with a zero bias; a saved config without the field loads as ``"v1"``.
     encoder_variant: Literal["ocrl", "v1"] = static("ocrl")
     #: True: straight-through hard Gumbel samples feed the dVAE decoder; False (the paper's
     #: setting): soft Gumbel-softmax.
