@@ -72,6 +72,11 @@ def _uniform(bound: float):
 
 
 # ------------------------------------------------------------------------------- config
+#: The string fields of :class:`SlateConfig` and the values each may take.
+CHOICES = {"target_tokens": ("sample", "argmax"), "clip_norm_type": ("inf", "l2"),
+           "decoder_variant": ("ocrl", "v1"), "encoder_variant": ("ocrl", "v1")}
+
+
 @struct.dataclass
 class SlateConfig:
     """Sizes, data and schedule of one SLATE pre-training run.
@@ -191,15 +196,10 @@ class SlateConfig:
                                  f"{heads}={getattr(self, heads)}")
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"dropout={self.dropout!r} must lie in [0, 1)")
-        if self.target_tokens not in ("sample", "argmax"):
-            raise ValueError(f"target_tokens={self.target_tokens!r} is not one of 'sample', "
-                             "'argmax'")
-        for name in ("decoder_variant", "encoder_variant"):
-            if getattr(self, name) not in ("ocrl", "v1"):
-                raise ValueError(f"{name}={getattr(self, name)!r} is not one of 'ocrl', 'v1'")
-        if self.clip_norm_type not in ("inf", "l2"):
-            raise ValueError(f"clip_norm_type={self.clip_norm_type!r} is not one of 'inf', "
-                             "'l2'")
+        for name, allowed in CHOICES.items():
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"{name}={getattr(self, name)!r} is not one of "
+                                 f"{', '.join(map(repr, allowed))}")
         for name in ("lr_dvae", "lr_encoder", "lr_decoder", "lr_warmup_steps", "tau_steps"):
             if float(getattr(self, name)) < 0:
                 raise ValueError(f"{name}={getattr(self, name)!r} must be non-negative")
