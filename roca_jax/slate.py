@@ -219,10 +219,10 @@ class SlateConfig:
         unknown = sorted(set(data) - known)
         if unknown:
             raise ValueError(f"unknown SLATE config fields {unknown}; known: {sorted(known)}")
-        # Written before these fields existed: keep the model those runs trained.
+        # Written before these fields existed: keep the model those runs trained (every saved
+        # config records conv_group_norm, a field since the first version).
         data.setdefault("decoder_variant", "v1")
         data.setdefault("encoder_variant", "v1")
-        data.setdefault("conv_group_norm", True)
         return cls(**data)
 
 

@@ -340,9 +340,9 @@ def test_the_ocrl_decoder_puts_the_first_normalised_input_in_the_residual_stream
 
 def test_a_saved_config_without_the_new_fields_loads_the_model_it_trained():
     data = json.loads(make_slate_config("navigation3x3", "quick").to_json())
-    del data["decoder_variant"], data["encoder_variant"], data["conv_group_norm"]
+    del data["decoder_variant"], data["encoder_variant"]
     back = SlateConfig.from_json(json.dumps(data))
-    assert back.decoder_variant == "v1" and back.conv_group_norm
+    assert back.decoder_variant == "v1"
     assert back.encoder_variant == "v1"
     with pytest.raises(ValueError, match="encoder_variant='x' is not one of 'ocrl', 'v1'"):
         make_slate_config("navigation5x5", encoder_variant="x")
