@@ -18,13 +18,12 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import json
 import sys
 
 import jax
 import jax.numpy as jnp
 
-from experiments.common import time_call
+from experiments.common import time_call, write_result
 from roca_jax.config import make_config, stack_configs
 from roca_jax.losses import Transition, make_models
 from roca_jax.replay import ReplayBuffer
@@ -152,10 +151,7 @@ def main(argv=None):
               "command": "python -m experiments.bench_updates " + " ".join(
                   sys.argv[1:] if argv is None else argv),
               "updates": rows, "whole_loop": loop}
-    if args.out:
-        with open(args.out, "w") as f:
-            json.dump(result, f, indent=2)
-    return result
+    return write_result(result, args.out)
 
 
 if __name__ == "__main__":
