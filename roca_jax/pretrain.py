@@ -529,6 +529,28 @@ def _clear_run(run_dir: str) -> None:
             os.remove(path)
 
 
+#: The config fields a resumed run may change (``--resume --steps N`` or ``--set``): how long
+#: it runs and how often it logs, evaluates and checkpoints. The schedules depend on their own
+#: lengths (warm-up, half-life, temperature steps), not on the total, so a longer run is the
+#: same run carried on.
+RESUME_FIELDS = ("steps", "epochs", "log_every", "eval_every", "checkpoint_every")
+
+
+def _rewrite_configs(run_dir, member_dirs, config, members, changed) -> None:
+    """Record the changed loop fields of a resumed run in its (and its members') config.json,
+    with the changes listed under ``resumed_with``."""
+    paths = [os.path.join(run_dir, "config.json")]
+    paths += [os.path.join(d, "config.json") for d in member_dirs]
+    for i, path in enumerate(paths):
+        with open(path) as f:
+            saved = json.load(f)
+        own = config if i == 0 else members[i - 1]
+        saved["config"] = json.loads(own.to_json())
+        saved.setdefault("resumed_with", []).append(changed)
+        with open(path, "w") as f:
+            json.dump(saved, f, indent=2)
+
+
 def _truncate_rows(path: str, step: int) -> None:
     rows = [r for r in _rows(path) if r["step"] <= step]
     with open(path, "w") as f:
@@ -556,7 +578,19 @@ def main(argv=None) -> dict:
             config = SlateConfig.from_json(json.dumps(saved["config"])).validate()
             preset = saved.get("preset", "?")
             sweep, num_seeds = saved.get("sweep", {}), saved.get("seeds", 1)
-            print(f"resuming {run_dir} with its saved config")
+            if args.sweep or args.seeds != 1:
+                error("--resume continues the saved run with its own members; drop --seeds "
+                      "and --sweep")
+            changed = parse_overrides(args.set, error)
+            if args.steps is not None:
+                changed["steps"] = args.steps
+            fixed = sorted(set(changed) - set(RESUME_FIELDS))
+            if fixed:
+                error(f"--resume keeps the saved config; {fixed} cannot change in a resumed "
+                      f"run (only {', '.join(RESUME_FIELDS)} can)")
+            config = config.replace(**changed).validate()
+            print(f"resuming {run_dir} with its saved config"
+                  + (f", changing {changed}" if changed else ""))
         else:
             config, preset = _build_config(args, error)
             if args.seeds < 1:
@@ -605,9 +639,17 @@ def main(argv=None) -> dict:
             state = ckpt.restore(state, step)
         except ValueError as err:
             error(str(err))
+        summary_path = os.path.join(run_dir, "summary.json")
+        if step >= config.total_steps and os.path.isfile(summary_path):
+            print(f"{run_dir} finished at step {step:,} of {config.total_steps:,}; nothing to "
+                  "do (train on with --resume --steps N, N larger)")
+            with open(summary_path) as f:
+                return json.load(f)
         for path in [metrics_path] + [os.path.join(d, "metrics.jsonl") for d in member_dirs]:
             _truncate_rows(path, step)
         print(f"restored checkpoint at step {step:,} of {config.total_steps:,}")
+        if changed:
+            _rewrite_configs(run_dir, member_dirs, config, members, changed)
     else:
         with open(os.path.join(run_dir, "config.json"), "w") as f:
             json.dump({"config": json.loads(config.to_json()), "preset": preset,

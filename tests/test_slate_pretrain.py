@@ -89,6 +89,28 @@ def test_resume_continues_with_the_same_numbers(runs):
     jax.tree.map(np.testing.assert_array_equal, a, b)
 
 
+def test_a_finished_run_carries_on_with_more_steps(runs, capsys):
+    tmp, full = runs[0], runs[1]
+    short = run(tmp, "short", "--steps", "4")
+    assert short["step"] == 4 and short["total_steps"] == 4
+    again = main(["--resume", "--run-dir", str(tmp / "short"), "--data-root",
+                  str(tmp / "data")])
+    assert again == short  # finished: nothing is trained and the summary stays
+    assert "finished at step 4 of 4; nothing to do" in capsys.readouterr().out
+    longer = main(["--resume", "--run-dir", str(tmp / "short"), "--steps", "8",
+                   "--data-root", str(tmp / "data")])
+    assert longer["step"] == 8 and longer["val_fg_ari"] == full["val_fg_ari"]
+    strip = lambda r: [{k: v for k, v in x.items() if k != "steps_per_s"} for x in r]
+    assert strip(rows(tmp / "short")) == strip(rows(tmp / "full"))
+    saved = json.load(open(tmp / "short" / "config.json"))
+    assert saved["config"]["steps"] == 8 and saved["resumed_with"] == [{"steps": 8}]
+    with pytest.raises(SystemExit):
+        main(["--resume", "--run-dir", str(tmp / "short"), "--set", "lr_encoder=0.5",
+              "--data-root", str(tmp / "data")])
+    assert "['lr_encoder'] cannot change in a resumed run (only steps, epochs" in (
+        capsys.readouterr().err)
+
+
 def test_a_time_limit_stops_after_the_chunk_with_a_checkpoint(runs, capsys):
     tmp = runs[0]
     out = run(tmp, "timed", "--time-limit", "1e-6")  # passed before the first chunk ends
