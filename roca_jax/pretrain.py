@@ -639,6 +639,9 @@ def main(argv=None) -> dict:
             state = ckpt.restore(state, step)
         except ValueError as err:
             error(str(err))
+        if step > config.total_steps:
+            error(f"--steps {config.total_steps} is below step {step:,}, which the run in "
+                  f"{run_dir} has reached; a resumed run can only grow")
         summary_path = os.path.join(run_dir, "summary.json")
         if step >= config.total_steps and os.path.isfile(summary_path):
             print(f"{run_dir} finished at step {step:,} of {config.total_steps:,}; nothing to "

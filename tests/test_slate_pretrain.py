@@ -109,6 +109,10 @@ def test_a_finished_run_carries_on_with_more_steps(runs, capsys):
               "--data-root", str(tmp / "data")])
     assert "['lr_encoder'] cannot change in a resumed run (only steps, epochs" in (
         capsys.readouterr().err)
+    with pytest.raises(SystemExit):
+        main(["--resume", "--run-dir", str(tmp / "short"), "--steps", "4",
+              "--data-root", str(tmp / "data")])
+    assert "--steps 4 is below step 8, which the run in" in capsys.readouterr().err
 
 
 def test_a_time_limit_stops_after_the_chunk_with_a_checkpoint(runs, capsys):
