@@ -507,12 +507,17 @@ def parse_args(argv=None):
     return parser.parse_args(argv)
 
 
-def _build_config(args, error) -> tuple[SlateConfig, str]:
+def _overrides(args, error) -> dict:
+    """The config fields given on the command line: ``--set`` and ``--steps``."""
     overrides = parse_overrides(args.set, error)
     if args.steps is not None:
         overrides["steps"] = args.steps
+    return overrides
+
+
+def _build_config(args, error) -> tuple[SlateConfig, str]:
     preset = default_preset(args.preset)
-    return make_slate_config(args.task, preset, **overrides), preset
+    return make_slate_config(args.task, preset, **_overrides(args, error)), preset
 
 
 def member_dir(run_dir: str, i: int) -> str:
@@ -539,12 +544,11 @@ RESUME_FIELDS = ("steps", "epochs", "log_every", "eval_every", "checkpoint_every
 def _rewrite_configs(run_dir, member_dirs, config, members, changed) -> None:
     """Record the changed loop fields of a resumed run in its (and its members') config.json,
     with the changes listed under ``resumed_with``."""
-    paths = [os.path.join(run_dir, "config.json")]
-    paths += [os.path.join(d, "config.json") for d in member_dirs]
-    for i, path in enumerate(paths):
+    folders = [(run_dir, config), *zip(member_dirs, members or (), strict=True)]
+    for folder, own in folders:
+        path = os.path.join(folder, "config.json")
         with open(path) as f:
             saved = json.load(f)
-        own = config if i == 0 else members[i - 1]
         saved["config"] = json.loads(own.to_json())
         saved.setdefault("resumed_with", []).append(changed)
         with open(path, "w") as f:
@@ -581,9 +585,7 @@ def main(argv=None) -> dict:
             if args.sweep or args.seeds != 1:
                 error("--resume continues the saved run with its own members; drop --seeds "
                       "and --sweep")
-            changed = parse_overrides(args.set, error)
-            if args.steps is not None:
-                changed["steps"] = args.steps
+            changed = _overrides(args, error)
             fixed = sorted(set(changed) - set(RESUME_FIELDS))
             if fixed:
                 error(f"--resume keeps the saved config; {fixed} cannot change in a resumed "
@@ -629,16 +631,10 @@ def main(argv=None) -> dict:
     device = jax.devices()[0].device_kind
     data_meta = {"train": train_data.meta["count"], "val": val_data.meta["count"],
                  "root": args.data_root}
-    t0 = time.perf_counter()
-    state = trainer.init()
-    if args.resume:
+    if args.resume:  # refused or finished before anything is compiled
         step = ckpt.latest_step()
         if step is None:
             error(f"no checkpoint in {ckpt.directory} to resume from")
-        try:
-            state = ckpt.restore(state, step)
-        except ValueError as err:
-            error(str(err))
         if step > config.total_steps:
             error(f"--steps {config.total_steps} is below step {step:,}, which the run in "
                   f"{run_dir} has reached; a resumed run can only grow")
@@ -648,6 +644,13 @@ def main(argv=None) -> dict:
                   "do (train on with --resume --steps N, N larger)")
             with open(summary_path) as f:
                 return json.load(f)
+    t0 = time.perf_counter()
+    state = trainer.init()
+    if args.resume:
+        try:
+            state = ckpt.restore(state, step)
+        except ValueError as err:
+            error(str(err))
         for path in [metrics_path] + [os.path.join(d, "metrics.jsonl") for d in member_dirs]:
             _truncate_rows(path, step)
         print(f"restored checkpoint at step {step:,} of {config.total_steps:,}")
