@@ -147,11 +147,10 @@ def main(argv=None) -> dict:
         params, opt_state, loss = step(params, opt_state, train.frames[idx],
                                        jax.random.fold_in(key, i))
         if i % args.eval_every == 0 or i == args.steps:
-            mse, ari_att, ari_alpha = [], [], []
             e = min(config.eval_batch, len(val))
-            for s in range(0, len(val) - e + 1, e):
-                m, a, b = evaluate(params, val.frames[s:s + e], val.masks[s:s + e])
-                mse.append(m), ari_att.append(a), ari_alpha.append(b)
+            batches = [evaluate(params, val.frames[s:s + e], val.masks[s:s + e])
+                       for s in range(0, len(val) - e + 1, e)]
+            mse, ari_att, ari_alpha = zip(*batches, strict=True)
             row = dict(step=i, train_mse=float(loss),
                        val_mse=float(jnp.mean(jnp.concatenate(mse))),
                        fg_ari_attention=float(mean_fg_ari(jnp.concatenate(ari_att))),
