@@ -2,13 +2,15 @@
 
     python -m experiments.bench_slate [--task navigation5x5] [--preset paper|quick]
         [--batch-sizes 32 64 128] [--calls 5] [--precision default bfloat16]
+        [--seeds 1 4] [--members-by vmap map]
         [--set field=value] [--out experiments/results/bench_slate_<device>.json]
 
 Each measurement times compiled :meth:`roca_jax.pretrain.Pretrainer.train_chunk` calls
 (``steps_per_call`` steps in one ``lax.scan`` on accelerators, one call per step on the CPU)
 on start frames of the task's environment, after one warm-up call that compiles. It reports
 steps/s and frames/s (steps x batch, per member), the median of ``--calls`` calls;
-``--seeds N`` vmaps N members as a pre-training sweep does. ``--precision`` runs the
+``--seeds N`` steps N members in one program as a pre-training sweep does, batched
+(``--members-by vmap``) or one after another (``map``). ``--precision`` runs the
 same program under ``jax.default_matmul_precision`` (``default``: XLA's choice for float32,
 TF32 on recent NVIDIA cards; ``bfloat16``: one bf16 pass, ``float32``: full precision).
 """
@@ -28,7 +30,7 @@ import numpy as np
 import envs
 from experiments.common import write_result
 from roca_jax.cli import default_preset, parse_overrides
-from roca_jax.pretrain import Pretrainer
+from roca_jax.pretrain import MEMBERS_BY, Pretrainer
 from roca_jax.slate import make_slate_config
 
 
@@ -40,10 +42,11 @@ def start_frames(task: str, count: int, seed: int = 0) -> np.ndarray:
     return np.asarray(obs)
 
 
-def bench(config, frames: np.ndarray, calls: int, seeds: int = 1) -> dict:
+def bench(config, frames: np.ndarray, calls: int, seeds: int = 1,
+          members_by: str = "vmap") -> dict:
     members = (tuple(config.replace(seed=config.seed + i) for i in range(seeds)) if seeds > 1
                else None)
-    trainer = Pretrainer(config, members)
+    trainer = Pretrainer(config, members, members_by)
     state = trainer.init()
     s, b = config.steps_per_call, config.batch_size
     rng = np.random.default_rng(0)
@@ -61,7 +64,9 @@ def bench(config, frames: np.ndarray, calls: int, seeds: int = 1) -> dict:
     if not np.all(np.isfinite(np.asarray(metrics["loss"]))):
         raise SystemExit(f"non-finite loss at batch {b}")
     seconds = statistics.median(times)
-    return {"batch_size": b, "seeds": seeds, "steps_per_call": s, "first_call_s": first,
+    return {"batch_size": b, "seeds": seeds,
+            **({"members_by": members_by} if seeds > 1 else {}),
+            "steps_per_call": s, "first_call_s": first,
             "steps_per_s": s / seconds, "frames_per_s": s * b / seconds,
             "final_loss": np.asarray(metrics["loss"])[-1].tolist()}
 
@@ -74,8 +79,10 @@ def main(argv=None) -> dict:
     parser.add_argument("--batch-sizes", type=int, nargs="+", default=[32, 64, 128])
     parser.add_argument("--calls", type=int, default=5)
     parser.add_argument("--seeds", type=int, nargs="+", default=[1],
-                        help="vmapped members (pre-training sweeps, --seeds of the pretrain "
-                        "command line); steps/s counts steps of every member at once")
+                        help="members in one program (pre-training sweeps, --seeds of the "
+                        "pretrain command line); steps/s counts steps of every member at once")
+    parser.add_argument("--members-by", nargs="+", default=["vmap"], choices=MEMBERS_BY,
+                        help="how the program steps several members (each is measured)")
     parser.add_argument("--precision", nargs="+", default=["default"],
                         choices=["default", "bfloat16", "tensorfloat32", "float32"])
     parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE")
@@ -95,17 +102,18 @@ def main(argv=None) -> dict:
           "call", flush=True)
     rows = []
     for precision in args.precision:
-        for seeds in args.seeds:
+        for seeds, by in [(n, by) for n in args.seeds
+                          for by in (args.members_by if n > 1 else ["vmap"])]:
             for b in args.batch_sizes:
                 config = make_slate_config(args.task, args.preset,
                                            **{**overrides, "batch_size": b})
                 with jax.default_matmul_precision(None if precision == "default"
                                                   else precision):
-                    row = bench(config, frames, args.calls, seeds)
+                    row = bench(config, frames, args.calls, seeds, by)
                 row["precision"] = precision
                 rows.append(row)
-                print(f"  {precision:>13} seeds {seeds} batch {b:>4}: "
-                      f"{row['steps_per_s']:8.1f} steps/s "
+                print(f"  {precision:>13} seeds {seeds}{f' ({by})' if seeds > 1 else ''} "
+                      f"batch {b:>4}: {row['steps_per_s']:8.1f} steps/s "
                       f"{row['frames_per_s']:10.0f} frames/s (first call "
                       f"{row['first_call_s']:.1f} s)", flush=True)
     result = {"benchmark": "slate_pretrain", "task": base.task, "preset": args.preset,

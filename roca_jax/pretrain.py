@@ -199,6 +199,9 @@ def slate_step(params, opt_state, frames, key, config: SlateConfig, step):
     return params, opt_state, metrics
 
 
+MEMBERS_BY = ("vmap", "map")  # how one program steps the members of a sweep
+
+
 @dataclasses.dataclass(frozen=True)
 class Pretrainer:
     """Compiled pieces of one configuration: ``init``, ``train_chunk`` and ``eval_batch``.
@@ -207,10 +210,21 @@ class Pretrainer:
     static fields of ``config`` but their own numeric fields (learning rates, schedules,
     temperatures, clipping) and seeds; the state then carries a leading member axis and one
     compiled program steps every member on the same batches. ``None``: the single run of
-    ``config``."""
+    ``config``.
+
+    ``members_by``: how that program steps the members. ``"vmap"`` batches them into one
+    step (convolutions become grouped ones; on an H200 four members ran at 0.76x the
+    throughput of four separate runs, ``bench_slate_h200.json``); ``"map"`` steps them one
+    after another inside the program (``lax.map``), each member's step the single run's."""
 
     config: SlateConfig
     members: tuple[SlateConfig, ...] | None = None
+    members_by: str = "vmap"
+
+    def __post_init__(self):
+        if self.members_by not in MEMBERS_BY:
+            raise ValueError(f"members_by={self.members_by!r}; allowed: "
+                             f"{', '.join(MEMBERS_BY)}")
 
     @property
     def num_members(self) -> int:
@@ -242,8 +256,10 @@ class Pretrainer:
         if self.members is None:
             return _member_step(state, self.config, jax.random.key(self.config.seed), frames)
         configs, seeds = self._stacked()
-        return jax.vmap(_member_step, in_axes=(0, 0, 0, None))(
-            state, configs, jax.vmap(jax.random.key)(seeds), frames)
+        keys = jax.vmap(jax.random.key)(seeds)
+        if self.members_by == "map":
+            return jax.lax.map(lambda m: _member_step(*m, frames), (state, configs, keys))
+        return jax.vmap(_member_step, in_axes=(0, 0, 0, None))(state, configs, keys, frames)
 
     def train_chunk(self, state: PretrainState, frames) -> tuple[PretrainState, dict]:
         """``(state, frames [S, B, H, W, 3]) -> (state, metrics [S] or [S, M])``: S steps.
@@ -480,6 +496,10 @@ def parse_args(argv=None):
                         help="training steps (default: the preset's; paper: 100 epochs)")
     parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                         help="override a SlateConfig field (repeatable), e.g. --set batch_size=64")
+    parser.add_argument("--members-by", choices=MEMBERS_BY, default=None,
+                        help="how one program steps the members of --seeds/--sweep: vmap "
+                        "(batched; the default) or map (one after another, lax.map); a "
+                        "resumed run keeps its own unless given")
     parser.add_argument("--seeds", type=int, default=1,
                         help="independent seeds (the config's seed, seed + 1, ...), vmapped "
                         "in one compiled program; each gets a run folder under members/")
@@ -582,6 +602,7 @@ def main(argv=None) -> dict:
             config = SlateConfig.from_json(json.dumps(saved["config"])).validate()
             preset = saved.get("preset", "?")
             sweep, num_seeds = saved.get("sweep", {}), saved.get("seeds", 1)
+            members_by = args.members_by or saved.get("members_by", "vmap")
             if args.sweep or args.seeds != 1:
                 error("--resume continues the saved run with its own members; drop --seeds "
                       "and --sweep")
@@ -598,6 +619,7 @@ def main(argv=None) -> dict:
             if args.seeds < 1:
                 error(f"--seeds={args.seeds} must be at least 1")
             sweep, num_seeds = parse_sweep(args.sweep, SlateConfig, error), args.seeds
+            members_by = args.members_by or "vmap"
             run_dir = args.run_dir or default_run_dir(config.task, preset)
             if os.path.exists(os.path.join(run_dir, "config.json")):
                 if not args.overwrite:
@@ -622,7 +644,7 @@ def main(argv=None) -> dict:
 
     os.makedirs(run_dir, exist_ok=True)
     metrics_path = os.path.join(run_dir, "metrics.jsonl")
-    trainer = Pretrainer(config, members)
+    trainer = Pretrainer(config, members, members_by)
     num_members = trainer.num_members
     member_dirs = [member_dir(run_dir, i) for i in range(num_members)] if members else []
     ckpt = Checkpointer(os.path.join(run_dir, "checkpoints"))
@@ -660,7 +682,7 @@ def main(argv=None) -> dict:
         with open(os.path.join(run_dir, "config.json"), "w") as f:
             json.dump({"config": json.loads(config.to_json()), "preset": preset,
                        "device": device, "data": data_meta, "sweep": sweep,
-                       "seeds": num_seeds}, f, indent=2)
+                       "seeds": num_seeds, "members_by": members_by}, f, indent=2)
         open(metrics_path, "w").close()
         for i, d in enumerate(member_dirs):
             os.makedirs(d, exist_ok=True)

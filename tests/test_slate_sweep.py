@@ -33,6 +33,7 @@ def runs(tmp_path_factory):
     first = run(tmp, "split", *SWEEP, "--stop-after", "4")
     resumed = main(["--resume", "--run-dir", str(tmp / "split"), "--data-root",
                     str(tmp / "data")])
+    run(tmp, "mapped", *SWEEP, "--members-by", "map")
     return tmp, single, sweep, first, resumed
 
 
@@ -61,6 +62,24 @@ def test_the_base_member_follows_the_single_run(runs):
         for name in ("loss", "dvae_mse", "cross_entropy", "fg_ari"):
             if name in y:  # vmapped convolutions may round differently
                 np.testing.assert_allclose(x[name], y[name], rtol=1e-3, atol=1e-3)
+
+
+def test_members_stepped_one_after_another_follow_the_batched_ones(runs):
+    tmp = runs[0]
+    assert json.load(open(tmp / "mapped" / "config.json"))["members_by"] == "map"
+    assert json.load(open(tmp / "sweep" / "config.json"))["members_by"] == "vmap"
+    mapped, batched = rows(tmp / "mapped"), rows(tmp / "sweep")
+    assert [(x["kind"], x["step"], x["member"]) for x in mapped] == [
+        (x["kind"], x["step"], x["member"]) for x in batched]
+    for x, y in zip(mapped, batched, strict=True):
+        for name in ("loss", "dvae_mse", "cross_entropy", "fg_ari"):
+            if name in y:
+                np.testing.assert_allclose(x[name], y[name], rtol=1e-3, atol=1e-3)
+    # lax.map runs each member's own step: member 0 is the single run's
+    alone = [x for x in rows(tmp / "single") if x["kind"] == "train"]
+    first = [x for x in mapped if x["kind"] == "train" and x["member"] == 0]
+    np.testing.assert_allclose([x["loss"] for x in first], [x["loss"] for x in alone],
+                               rtol=1e-4)
 
 
 def test_seeds_and_grid_points_give_different_runs(runs):
@@ -101,3 +120,8 @@ def test_only_numeric_fields_can_be_swept(runs, capsys):
     with pytest.raises(SystemExit):
         run(tmp, "bad", "--seeds", "0")
     assert "--seeds=0 must be at least 1" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        run(tmp, "bad", *SWEEP, "--members-by", "pmap")
+    err = capsys.readouterr().err  # choices are quoted from Python 3.12 on
+    assert "--members-by: invalid choice: 'pmap'" in err
+    assert "vmap" in err.replace("--members-by", "")
