@@ -87,3 +87,26 @@ def slot_stability(labels_t, ids_t, labels_next, ids_next, num_slots: int, num_i
     both = seen_t & seen_n
     kept = jnp.sum(both & (slot_t == slot_n), axis=-1)
     return kept.astype(jnp.float32), jnp.sum(both, axis=-1).astype(jnp.float32)
+
+
+def object_binding(labels: jax.Array, ids: jax.Array, num_slots: int, num_ids: int):
+    """How whole the objects are in the slots, per image: ``(purity [B], shared [B],
+    objects [B])``, float32 sums over the objects present (ids other than 0).
+
+    An object's purity is the fraction of its pixels on its majority slot
+    (:func:`majority_slots`): 1 when one slot holds all of it, lower when slots split it.
+    ``shared`` counts objects whose majority slot is also another present object's (slots
+    that merge objects). FG-ARI falls for either reason; these two tell which."""
+    b = labels.shape[0]
+    lab = jax.nn.one_hot(labels.reshape(b, -1), num_slots, dtype=jnp.float32)
+    obj = jax.nn.one_hot(ids.reshape(b, -1), num_ids, dtype=jnp.float32)
+    counts = jnp.einsum("bpo,bpk->bok", obj, lab)  # [B, num_ids, num_slots]
+    total = jnp.sum(counts, axis=-1)
+    present = (total > 0) & (jnp.arange(num_ids) > 0)
+    purity = jnp.where(present, jnp.max(counts, axis=-1) / jnp.maximum(total, 1.0), 0.0)
+    slot = jnp.argmax(counts, axis=-1)
+    same = (slot[:, :, None] == slot[:, None, :]) & present[:, :, None] & present[:, None, :]
+    others = jnp.sum(same, axis=-1) - 1  # present objects other than itself on its slot
+    shared = jnp.sum(present & (others > 0), axis=-1)
+    return (jnp.sum(purity, axis=-1), shared.astype(jnp.float32),
+            jnp.sum(present, axis=-1).astype(jnp.float32))

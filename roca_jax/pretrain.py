@@ -45,7 +45,7 @@ import envs
 from roca_jax.checkpoint import Checkpointer
 from roca_jax.cli import default_preset, parse_overrides, parse_sweep, sweep_members
 from roca_jax.config import stack_configs
-from roca_jax.fg_ari import fg_ari, slot_stability
+from roca_jax.fg_ari import fg_ari, object_binding, slot_stability
 from roca_jax.slate import (
     PRESETS,
     Slate,
@@ -325,8 +325,9 @@ def _eval_fn(config: SlateConfig, num_ids: int):
     """Per-pair validation metrics of a batch of consecutive frames ``(t, t + 1)``, each
     ``[B]``: on frame t ``dvae_mse``, ``cross_entropy``, ``cross_entropy_other_slots`` (the
     decoder given the slots of another frame of the batch: the gap to ``cross_entropy`` is
-    what the slots tell the decoder) and ``fg_ari`` (no dropout, Gumbel temperature ``tau``,
-    fixed keys); and for slot pre-initialisation ``tracked`` (objects
+    what the slots tell the decoder), ``fg_ari`` and the sums of
+    :func:`~roca_jax.fg_ari.object_binding` ``purity``, ``shared``, ``objects`` (no dropout,
+    Gumbel temperature ``tau``, fixed keys); and for slot pre-initialisation ``tracked`` (objects
     visible in both frames), ``kept`` (of those, objects whose majority slot at t + 1, with
     slot attention started from the slots of t, is their slot at t) and ``kept_random`` (the
     same with a fresh random initialisation at t + 1, the chance baseline)."""
@@ -358,6 +359,7 @@ def _eval_fn(config: SlateConfig, num_ids: int):
         masks, next_masks = masks.astype(jnp.int32), next_masks.astype(jnp.int32)
         labels = labels_of(out["attention"], masks.shape)
         ari = fg_ari(labels, masks, k, num_ids)
+        purity, shared, objects = object_binding(labels, masks, k, num_ids)
         next_images = preprocess(next_frames, r)
         _, pre = model.apply(params, next_images, out["slots"], method=Slate.encode)
         _, fresh = model.apply(params, next_images, None, method=Slate.encode,
@@ -367,7 +369,8 @@ def _eval_fn(config: SlateConfig, num_ids: int):
         kept_random, _ = slot_stability(labels, masks, labels_of(fresh, masks.shape),
                                         next_masks, k, num_ids)
         return {"dvae_mse": mse, "cross_entropy": ce, "cross_entropy_other_slots": ce_other,
-                "fg_ari": ari, "kept": kept,
+                "fg_ari": ari, "purity": purity, "shared": shared, "objects": objects,
+                "kept": kept,
                 "kept_random": kept_random, "tracked": tracked}
 
     return jax.jit(fn)
@@ -387,7 +390,9 @@ def evaluate(trainer: Pretrainer, params, data: FrameData, step: int,
              member: int = 0) -> dict[str, float]:
     """Held-out metrics over every frame that has a next frame in the same episode (batches
     of ``eval_batch``, the last one padded): means of ``dvae_mse``, ``cross_entropy``,
-    ``cross_entropy_other_slots``, ``fg_ari``; ``slot_stability`` and
+    ``cross_entropy_other_slots``, ``fg_ari``; ``object_purity`` and
+    ``objects_sharing_a_slot`` (:func:`~roca_jax.fg_ari.object_binding`: objects split over
+    slots, objects merged on one, over every object present); ``slot_stability`` and
     ``slot_stability_random`` (objects kept on their slot from t to t + 1 with and without slot
     pre-initialisation, over objects seen in both). ``params`` are one member's (``member``,
     whose Gumbel temperature at ``step`` is used); every member is evaluated with the same
@@ -414,10 +419,13 @@ def evaluate(trainer: Pretrainer, params, data: FrameData, step: int,
             parts.setdefault(name, []).append(np.asarray(value)[:real])
     v = {name: np.concatenate(p) for name, p in parts.items()}
     tracked = max(float(v["tracked"].sum()), 1.0)
+    objects = max(float(v["objects"].sum()), 1.0)
     return {"dvae_mse": float(v["dvae_mse"].mean()),
             "cross_entropy": float(v["cross_entropy"].mean()),
             "cross_entropy_other_slots": float(v["cross_entropy_other_slots"].mean()),
             "fg_ari": float(np.nanmean(v["fg_ari"])),
+            "object_purity": float(v["purity"].sum()) / objects,
+            "objects_sharing_a_slot": float(v["shared"].sum()) / objects,
             "slot_stability": float(v["kept"].sum()) / tracked,
             "slot_stability_random": float(v["kept_random"].sum()) / tracked}
 
@@ -775,7 +783,9 @@ def main(argv=None) -> dict:
                 record({"kind": "val", "step": step, **last_val[i]}, i if members else None)
             if not members:
                 v = last_val[0]
-                print(f"    held-out at step {step:,}: FG-ARI {v['fg_ari']:.4f}  mse "
+                print(f"    held-out at step {step:,}: FG-ARI {v['fg_ari']:.4f} (object "
+                      f"purity {v['object_purity']:.3f}, sharing a slot "
+                      f"{v['objects_sharing_a_slot']:.3f})  mse "
                       f"{v['dvae_mse']:.3f}  ce {v['cross_entropy']:.3f} (other "
                       f"frame's slots {v['cross_entropy_other_slots']:.3f})  slots kept "
                       f"{v['slot_stability']:.3f} (random init "

@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from roca_jax.fg_ari import fg_ari, majority_slots, mean_fg_ari, slot_stability
+from roca_jax.fg_ari import fg_ari, majority_slots, mean_fg_ari, object_binding, slot_stability
 from roca_jax.slate import attention_labels
 
 
@@ -132,3 +132,19 @@ def test_majority_slot_and_stability_of_objects():
     kept, tracked = slot_stability(jnp.asarray(lab_t), jnp.asarray(ids_t), jnp.asarray(lab_n),
                                    jnp.asarray(ids_n), 3, 4)
     assert float(kept[0]) == 1.0 and float(tracked[0]) == 2.0  # object 3 is new: not tracked
+
+
+def test_object_binding_tells_split_objects_from_merged_ones():
+    # image 0: object 1 split 3/4 on slot 0, 1/4 on slot 2; object 2 whole on slot 1
+    # image 1: objects 1 and 2 both whole on slot 0 (merged), object 3 half on 1, half on 2
+    ids = np.array([[0, 1, 1, 1, 1, 2, 2, 0],
+                    [1, 1, 2, 2, 3, 3, 0, 0]])
+    lab = np.array([[2, 0, 0, 0, 2, 1, 1, 0],
+                    [0, 0, 0, 0, 1, 2, 1, 1]])
+    purity, shared, objects = (np.asarray(x).tolist() for x in object_binding(
+        jnp.asarray(lab), jnp.asarray(ids), 3, 4))
+    assert purity == [0.75 + 1.0, 1.0 + 1.0 + 0.5]
+    assert shared == [0.0, 2.0] and objects == [2.0, 3.0]
+    # no object at all: nothing counted
+    empty = object_binding(jnp.zeros((1, 4), jnp.int32), jnp.zeros((1, 4), jnp.int32), 3, 4)
+    assert [float(x[0]) for x in empty] == [0.0, 0.0, 0.0]

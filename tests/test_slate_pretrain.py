@@ -300,3 +300,5 @@ def test_the_committed_quick_slate_reproduces_its_recorded_held_out_metrics(tmp_
         recorded = json.load(f)
     for name in ("dvae_mse", "cross_entropy", "cross_entropy_other_slots", "fg_ari"):
         np.testing.assert_allclose(got[name], recorded[f"val_{name}"], rtol=1e-4)
+    # its FG-ARI of 0.007 comes from one slot holding nearly every object, whole
+    assert got["object_purity"] > 0.95 and got["objects_sharing_a_slot"] > 0.95
