@@ -29,7 +29,7 @@ import numpy as np
 
 import envs
 from experiments.common import write_result
-from roca_jax.cli import default_preset, parse_overrides
+from roca_jax.cli import default_preset, parse_overrides, request_gpu_determinism
 from roca_jax.pretrain import MEMBERS_BY, Pretrainer
 from roca_jax.slate import make_slate_config
 
@@ -87,7 +87,11 @@ def main(argv=None) -> dict:
                         choices=["default", "bfloat16", "tensorfloat32", "float32"])
     parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE")
     parser.add_argument("--out", default=None, help="JSON file for the results")
+    parser.add_argument("--nondeterministic", action="store_true",
+                        help="time XLA:GPU's faster nondeterministic kernels instead of the "
+                        "deterministic programs the command lines run by default")
     args = parser.parse_args(argv)
+    deterministic = request_gpu_determinism(not args.nondeterministic)
 
     def error(message):
         raise SystemExit(f"error: {message}")
@@ -118,6 +122,7 @@ def main(argv=None) -> dict:
                       f"{row['first_call_s']:.1f} s)", flush=True)
     result = {"benchmark": "slate_pretrain", "task": base.task, "preset": args.preset,
               "overrides": overrides, "device": device, "backend": jax.default_backend(),
+              "deterministic_gpu": deterministic,
               "jax": jax.__version__, "python": platform.python_version(),
               "date": datetime.date.today().isoformat(), "command": " ".join(sys.argv),
               "rows": rows}

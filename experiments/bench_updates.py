@@ -24,6 +24,7 @@ import jax
 import jax.numpy as jnp
 
 from experiments.common import time_call, write_result
+from roca_jax.cli import request_gpu_determinism
 from roca_jax.config import make_config, stack_configs
 from roca_jax.losses import Transition, make_models
 from roca_jax.replay import ReplayBuffer
@@ -115,7 +116,11 @@ def main(argv=None):
                         help="trainer preset of the whole-loop timing (quick: the CPU sizes, "
                         "where one paper-size update takes seconds)")
     parser.add_argument("--out", default=None)
+    parser.add_argument("--nondeterministic", action="store_true",
+                        help="time XLA:GPU's faster nondeterministic kernels instead of the "
+                        "deterministic programs the command lines run by default")
     args = parser.parse_args(argv)
+    deterministic = request_gpu_determinism(not args.nondeterministic)
     device = jax.devices()[0]
     kind = getattr(device, "device_kind", device.platform)
     print(f"ROCA update at K={args.slots}, D={args.slot_dim}, |A|={args.actions}, batch "
@@ -146,7 +151,8 @@ def main(argv=None):
                              "preset": args.loop_preset, "env_steps_per_s": rate})
                 print(f"  whole loop, Navigation5x5 {obs_mode}, {args.loop_preset} preset, {seeds} "
                       f"seed(s): {rate:,.0f} env steps/s", flush=True)
-    result = {"benchmark": "roca_update", "device": kind, "jax": jax.__version__,
+    result = {"benchmark": "roca_update", "device": kind, "deterministic_gpu": deterministic,
+              "jax": jax.__version__,
               "date": datetime.date.today().isoformat(),
               "command": "python -m experiments.bench_updates " + " ".join(
                   sys.argv[1:] if argv is None else argv),

@@ -5,8 +5,38 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import json
+import os
 
 import jax
+
+#: The XLA flag that makes GPU programs deterministic: no atomics-based reductions or
+#: scatters, and autotuning limited to deterministic kernels.
+DETERMINISTIC_GPU_FLAG = "--xla_gpu_deterministic_ops=true"
+
+
+def request_gpu_determinism(deterministic: bool = True) -> bool:
+    """Ask XLA:GPU for programs that give the same numbers run after run (the same seed and
+    config on the same card): appends :data:`DETERMINISTIC_GPU_FLAG` to ``XLA_FLAGS``.
+
+    Without it, two pre-training runs of one config on one H200 ended far apart (FG-ARI 0.61
+    and 0.55 after 20k steps, NOTES "Two more paper-size SLATE runs on the GPU"). XLA reads
+    the flag when it starts its backends, at a process's first computation, so the command
+    lines call this first thing. Returns whether the process's programs will be
+    deterministic: False with ``deterministic=False``, when ``XLA_FLAGS`` already sets
+    ``xla_gpu_deterministic_ops`` otherwise (the user's choice is kept), or when the backends
+    were started before the call (``main`` called inside a process that had computed: tests).
+    CPU programs are deterministic either way."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_gpu_deterministic_ops" in flags:
+        return "xla_gpu_deterministic_ops=true" in flags.replace(" ", "")
+    if not deterministic:
+        return False
+    from jax._src import xla_bridge  # no public way to ask whether backends started
+
+    if xla_bridge.backends_are_initialized():
+        return False
+    os.environ["XLA_FLAGS"] = f"{flags} {DETERMINISTIC_GPU_FLAG}".strip()
+    return True
 
 
 def parse_value(text: str):

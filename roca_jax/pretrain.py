@@ -43,7 +43,13 @@ from flax import struct
 
 import envs
 from roca_jax.checkpoint import Checkpointer
-from roca_jax.cli import default_preset, parse_overrides, parse_sweep, sweep_members
+from roca_jax.cli import (
+    default_preset,
+    parse_overrides,
+    parse_sweep,
+    request_gpu_determinism,
+    sweep_members,
+)
 from roca_jax.config import stack_configs
 from roca_jax.fg_ari import fg_ari, object_binding, slot_stability
 from roca_jax.slate import (
@@ -517,6 +523,10 @@ def parse_args(argv=None):
                         "--sweep lr_encoder=1e-4,3e-4")
     parser.add_argument("--run-dir", default=None,
                         help="run folder (default checkpoints/slate/<Task>)")
+    parser.add_argument("--nondeterministic", action="store_true",
+                        help="let XLA:GPU pick faster kernels that are not deterministic (by "
+                        "default GPU programs are: the same seed and config give the same "
+                        "numbers on the same card)")
     parser.add_argument("--resume", action="store_true",
                         help="continue the run in the run folder from its newest checkpoint")
     parser.add_argument("--overwrite", action="store_true",
@@ -592,6 +602,7 @@ def _truncate_rows(path: str, step: int) -> None:
 def main(argv=None) -> dict:
     t_start = time.perf_counter()
     args = parse_args(argv)
+    deterministic = request_gpu_determinism(not args.nondeterministic)
 
     def error(message):
         print(f"error: {message}", file=sys.stderr)
@@ -690,7 +701,8 @@ def main(argv=None) -> dict:
         with open(os.path.join(run_dir, "config.json"), "w") as f:
             json.dump({"config": json.loads(config.to_json()), "preset": preset,
                        "device": device, "data": data_meta, "sweep": sweep,
-                       "seeds": num_seeds, "members_by": members_by}, f, indent=2)
+                       "seeds": num_seeds, "members_by": members_by,
+                       "deterministic_gpu": deterministic}, f, indent=2)
         open(metrics_path, "w").close()
         for i, d in enumerate(member_dirs):
             os.makedirs(d, exist_ok=True)

@@ -39,7 +39,13 @@ import numpy as np
 
 import envs
 from roca_jax.checkpoint import Checkpointer
-from roca_jax.cli import default_preset, parse_overrides, parse_sweep, sweep_members
+from roca_jax.cli import (
+    default_preset,
+    parse_overrides,
+    parse_sweep,
+    request_gpu_determinism,
+    sweep_members,
+)
 from roca_jax.config import (
     ALGOS,
     OBS_MODES,
@@ -106,6 +112,10 @@ def parse_args(argv=None):
                         help="spread the vmapped members over this many local devices "
                         "(default: all visible; lowered to a divisor of the member count)")
     parser.add_argument("--run-dir", default=None)
+    parser.add_argument("--nondeterministic", action="store_true",
+                        help="let XLA:GPU pick faster kernels that are not deterministic (by "
+                        "default GPU programs are: the same seed and config give the same "
+                        "numbers on the same card)")
     parser.add_argument("--resume", action="store_true",
                         help="continue the run in --run-dir from its newest checkpoint")
     parser.add_argument("--stop-after", type=int, default=None, metavar="N",
@@ -205,6 +215,7 @@ def random_policy_return(env, params, episodes: int = 100, seed: int = 0) -> flo
 
 def main(argv=None) -> dict:
     args = parse_args(argv)
+    deterministic = request_gpu_determinism(not args.nondeterministic)
     initialize_distributed()
 
     def error(message):
@@ -293,7 +304,8 @@ def main(argv=None) -> dict:
                        "first_seed": first_seed, "sweep": sweep,
                        "slate_run_dir": None if slate_dir is None else os.path.abspath(
                            slate_dir),
-                       "device": jax.devices()[0].device_kind}, f, indent=2)
+                       "device": jax.devices()[0].device_kind,
+                       "deterministic_gpu": deterministic}, f, indent=2)
         log.truncate(-1)
     jax.block_until_ready(runner)
     steps = f"{config.run_steps:,} env steps each"

@@ -43,6 +43,8 @@ def test_eight_seeds_over_four_devices_equal_one_device(tmp_path):
             return [json.loads(line) for line in f]
 
     four, one = rows("d4"), rows("d1")
+    # a fresh process asks XLA:GPU for deterministic programs before JAX starts
+    assert json.load(open(tmp_path / "d4" / "config.json"))["deterministic_gpu"] is True
     assert [(r["chunk"], r["seed"]) for r in four] == [(c, s) for c in (1, 2) for s in range(8)]
     assert len({round(r["critic_loss"], 6) for r in four if r["chunk"] == 2}) == 8
     for a, b in zip(four, one, strict=True):
