@@ -109,6 +109,10 @@ class TrainConfig:
     #: Slots mode: the SLATE preset ("paper" or "quick") the command line pre-trains when no
     #: checkpoint for the task exists yet.
     slate_preset: str = static("paper")
+    #: Slots mode: slot-attention iterations of the frozen SLATE when it starts from the
+    #: previous step's slots (``SlateConfig.preinit_iterations``); 0 keeps the encoder's own
+    #: setting (its ``num_iterations`` unless it says otherwise).
+    slate_preinit_iterations: int = static(0)
     #: Also keep the raw uint8 frames of ``obs`` and ``next_obs`` in the replay buffer (for
     #: variants that train an encoder online); off by default (12 KB per 64x64 frame).
     store_frames: bool = static(False)
@@ -224,7 +228,8 @@ class TrainConfig:
         if self.obs_mode not in OBS_MODES:
             raise ValueError(f"obs_mode={self.obs_mode!r} is not one of "
                              f"{', '.join(map(repr, OBS_MODES))}")
-        for name in ("num_slots", "slot_size", "unseen_eval_episodes"):
+        for name in ("num_slots", "slot_size", "unseen_eval_episodes",
+                     "slate_preinit_iterations"):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 0:
                 raise ValueError(f"{name}={value!r} must be a non-negative integer")

@@ -92,6 +92,12 @@ class SlateConfig:
     num_slots: int = static(6)
     slot_size: int = static(64)
     num_iterations: int = static(5)
+    #: Slot-attention iterations of a pre-initialised encoding (``init_slots`` given, for the
+    #: frames after the first): 0 runs ``num_iterations``, as the paper. Each iteration from
+    #: converged slots may hand objects to other slots; one keeps them best (NOTES "Fewer
+    #: iterations from pre-initialised slots"). Frames started afresh (``reinit``) always
+    #: run ``num_iterations``.
+    preinit_iterations: int = static(0)
     slot_mlp_hidden: int = static(256)
     slot_heads: int = static(1)
     slot_epsilon: float = static(1e-8)
@@ -181,7 +187,7 @@ class SlateConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"{name}={value!r} must be a positive integer")
-        for name in ("dvae_hidden_layers", "steps", "seed"):
+        for name in ("dvae_hidden_layers", "steps", "seed", "preinit_iterations"):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 0:
                 raise ValueError(f"{name}={value!r} must be a non-negative integer")
@@ -458,7 +464,9 @@ class TorchGRUCell(nn.Module):
 class SlotAttention(nn.Module):
     """Iterative slot attention (Locatello et al.) with a GRU update and a residual MLP.
 
-    ``inputs: [B, N, F]``, ``slots: [B, K, D]`` (their initial values)
+    ``inputs: [B, N, F]``, ``slots: [B, K, D]`` (their initial values), ``iterations``
+    (optional int ``[B]``, each in ``[1, num_iterations]``: image b's slots stop changing
+    after ``iterations[b]`` iterations, and its attention is that of its last one)
     -> ``(slots [B, K, D], attention [B, K, N])``.
 
     Keys are scaled by ``(D / heads) ** -0.5``; the softmax runs over slots (and heads jointly);
@@ -475,7 +483,7 @@ class SlotAttention(nn.Module):
     torch_gru: bool = False  # TorchGRUCell instead of flax's GRUCell
 
     @nn.compact
-    def __call__(self, inputs, slots):
+    def __call__(self, inputs, slots, iterations=None):
         b, n, _ = inputs.shape
         k_slots, d, h = slots.shape[1], self.slot_size, self.num_heads
         inputs = nn.LayerNorm(epsilon=LN_EPS, name="norm_inputs")(inputs)
@@ -492,18 +500,24 @@ class SlotAttention(nn.Module):
         mlp_out = nn.Dense(d, kernel_init=_xavier, name="mlp_out")
 
         attn = None
-        for _ in range(self.num_iterations):
+        for i in range(self.num_iterations):
             prev = slots
             q = project_q(norm_slots(slots)).reshape(b, k_slots, h, d // h)
             logits = jnp.einsum("bnhe,bkhe->bnhk", keys, q)
-            attn = jax.nn.softmax(logits.reshape(b, n, h * k_slots), axis=-1)
-            attn = attn.reshape(b, n, h, k_slots)
-            weights = attn + self.epsilon
+            new_attn = jax.nn.softmax(logits.reshape(b, n, h * k_slots), axis=-1)
+            new_attn = new_attn.reshape(b, n, h, k_slots)
+            weights = new_attn + self.epsilon
             weights = weights / jnp.sum(weights, axis=1, keepdims=True)
             updates = jnp.einsum("bnhk,bnhe->bkhe", weights, values).reshape(b, k_slots, d)
             slots, _ = gru(prev.reshape(b * k_slots, d), updates.reshape(b * k_slots, d))
             slots = slots.reshape(b, k_slots, d)
             slots = slots + mlp_out(nn.relu(mlp_in(norm_mlp(slots))))
+            if iterations is None or i == 0:
+                attn = new_attn
+            else:  # images past their own count keep their slots and attention
+                active = jnp.reshape(i < iterations, (b, 1, 1))
+                slots = jnp.where(active, slots, prev)
+                attn = jnp.where(active[..., None], new_attn, attn)
         attention = jnp.sum(attn, axis=2).transpose(0, 2, 1)  # [B, K, N]
         self.sow("intermediates", "attention", attention)
         return slots, attention
@@ -532,6 +546,7 @@ class SlotEncoder(nn.Module):
     cnn_kernel: int = 5
     group_norm: bool = True
     variant: str = "ocrl"  # SlateConfig.encoder_variant
+    preinit_iterations: int = 0  # SlateConfig.preinit_iterations
 
     @nn.compact
     def __call__(self, images, init_slots=None, reinit=None):
@@ -562,9 +577,16 @@ class SlotEncoder(nn.Module):
             slots = init_slots.astype(jnp.float32)
             if reinit is not None:
                 slots = jnp.where(jnp.reshape(reinit, (b, 1, 1)), draw(), slots)
-        return SlotAttention(self.slot_size, self.mlp_hidden, self.num_iterations,
-                             self.num_heads, self.epsilon, torch_gru=ocrl,
-                             name="slot_attention")(x, slots)
+        iterations, steps = None, self.num_iterations
+        if init_slots is not None and self.preinit_iterations not in (0, self.num_iterations):
+            steps = max(self.num_iterations, self.preinit_iterations)
+            iterations = jnp.full((b,), self.preinit_iterations, jnp.int32)
+            if reinit is not None:
+                iterations = jnp.where(jnp.reshape(reinit, (b,)), self.num_iterations,
+                                       iterations)
+        return SlotAttention(self.slot_size, self.mlp_hidden, steps, self.num_heads,
+                             self.epsilon, torch_gru=ocrl,
+                             name="slot_attention")(x, slots, iterations)
 
 
 class MultiHeadAttention(nn.Module):
@@ -691,7 +713,8 @@ class Slate(nn.Module):
         self.encoder = SlotEncoder(c.num_slots, c.slot_size, c.slot_mlp_hidden,
                                    c.num_iterations, c.slot_heads, c.slot_epsilon,
                                    c.cnn_channels, c.cnn_layers, c.cnn_kernel,
-                                   c.conv_group_norm, c.encoder_variant)
+                                   c.conv_group_norm, c.encoder_variant,
+                                   c.preinit_iterations)
         self.slot_proj = nn.Dense(c.d_model, use_bias=False, kernel_init=_xavier)
         self.decoder = TokenDecoder(c.vocab_size, c.token_grid ** 2, c.d_model,
                                     c.decoder_blocks, c.decoder_heads, c.ffn_multiplier,

@@ -760,6 +760,9 @@ def make_train(config: TrainConfig, *, encoder: slate_lib.SlateEncoder | None = 
     if config.obs_mode == "slots":
         if encoder is None:
             encoder = slate_lib.SlateEncoder.from_task(config.task, config.slate_preset)
+        if config.slate_preinit_iterations:
+            encoder = dataclasses.replace(encoder, config=encoder.config.replace(
+                preinit_iterations=config.slate_preinit_iterations))
         for field, have in (("num_slots", encoder.num_slots), ("slot_size", encoder.slot_dim)):
             want = getattr(config, field)
             if want and want != have:

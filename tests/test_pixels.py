@@ -273,6 +273,15 @@ def test_unknown_task_and_bad_obs_mode_are_named_with_the_allowed_values():
         make_train(make_config("navigation5x5", "quick", obs_mode="pixels"))
 
 
+def test_the_trainer_can_set_the_slate_pre_initialised_iterations(nav):
+    assert nav.encoder.config.preinit_iterations == 0  # the encoder's own setting
+    trainer = make_train(nav.config.replace(slate_preinit_iterations=1), encoder=nav.encoder)
+    assert trainer.encoder.config.preinit_iterations == 1
+    assert trainer.encoder.params is nav.encoder.params
+    with pytest.raises(ValueError, match="slate_preinit_iterations=-2 must be a non-negative"):
+        make_train(nav.config.replace(slate_preinit_iterations=-2), encoder=nav.encoder)
+
+
 def test_a_slate_of_other_sizes_is_refused(nav):
     config = nav.config.replace(num_slots=6)
     with pytest.raises(ValueError, match="SLATE encoder has num_slots=3 but the config "

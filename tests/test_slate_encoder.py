@@ -111,3 +111,44 @@ def test_the_frozen_encoder_object_gives_the_same_slots(tracked):
     slots, _ = encoder.with_attention(frames[idx], jax.random.key(1))
     np.testing.assert_allclose(slots, tracked["slots_t"], rtol=1e-6)
     assert (encoder.num_slots, encoder.slot_dim) == (3, 8)
+
+
+def test_pre_initialised_encodings_can_run_fewer_iterations():
+    """``preinit_iterations=1``: images started from given slots run one slot-attention
+    iteration (the model with ``num_iterations=1`` from the same slots), images marked
+    ``reinit`` run the full ``num_iterations`` from a fresh draw, with the same parameters."""
+    config = slate_support.config()
+    assert config.num_iterations == 2
+    params = slate_support.params()
+    frames = slate_support.rollout(64)["frames"][:6]
+    key = jax.random.key(4)
+    start = encode_jit(params, frames, key, None, config=config)
+    reinit = jnp.asarray([False, True, False, False, True, False])
+    one = config.replace(preinit_iterations=1)
+    got, att = encode_jit(params, frames, key, start, config=one, reinit=reinit,
+                          return_attention=True)
+    by_one, att_one = encode_jit(params, frames, key, start, config=config.replace(
+        num_iterations=1), return_attention=True)
+    full, att_full = encode_jit(params, frames, key, start, config=config, reinit=reinit,
+                                return_attention=True)
+    keep = ~np.asarray(reinit)
+    np.testing.assert_allclose(np.asarray(got)[keep], np.asarray(by_one)[keep], rtol=1e-5,
+                               atol=1e-6)
+    np.testing.assert_allclose(np.asarray(att)[keep], np.asarray(att_one)[keep], rtol=1e-5,
+                               atol=1e-6)
+    np.testing.assert_allclose(np.asarray(got)[~keep], np.asarray(full)[~keep], rtol=1e-5,
+                               atol=1e-6)
+    np.testing.assert_allclose(np.asarray(att)[~keep], np.asarray(att_full)[~keep],
+                               rtol=1e-5, atol=1e-6)
+    assert not np.allclose(np.asarray(got)[keep], np.asarray(full)[keep], atol=1e-3)
+    # more iterations than a fresh start runs: the loop runs the larger count
+    five = encode_jit(params, frames, key, start, config=config.replace(
+        preinit_iterations=5))
+    by_five = encode_jit(params, frames, key, start, config=config.replace(
+        num_iterations=5))
+    np.testing.assert_allclose(five, by_five, rtol=1e-5, atol=1e-6)
+    # without init_slots nothing changes
+    fresh = encode_jit(params, frames, key, None, config=one)
+    np.testing.assert_allclose(fresh, start, rtol=1e-6)
+    with pytest.raises(ValueError, match="preinit_iterations=-1 must be a non-negative"):
+        config.replace(preinit_iterations=-1).validate()

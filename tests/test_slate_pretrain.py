@@ -253,6 +253,28 @@ def test_attention_map_figure_from_a_checkpoint(runs, tmp_path):
     assert all(-1.0 <= s <= 1.0 for s in result["fg_ari"])
 
 
+def test_slot_stability_by_pre_initialised_iterations(runs, tmp_path, capsys):
+    from experiments.preinit_iterations import main as by_iterations
+
+    tmp = runs[0]
+    result = by_iterations(["--run-dir", str(tmp / "full"), "--iterations", "1", "2",
+                            "--data-root", str(tmp / "data"), "--out",
+                            str(tmp_path / "r.json")])
+    r1, r2 = result["rows"]
+    assert (r1["preinit_iterations"], r2["preinit_iterations"]) == (1, 2)
+    assert r1["fg_ari"] == r2["fg_ari"]  # frame t is encoded from a random start either way
+    assert r1["slot_stability_random"] == r2["slot_stability_random"]
+    assert r1["slot_stability"] != r2["slot_stability"]
+    assert all(0.0 <= r[k] <= 1.0 for r in (r1, r2)
+               for k in ("slot_stability", "slot_stability_random"))
+    # the tiny model trains with 2 iterations: a count of 2 is the default evaluation
+    default = json.load(open(tmp / "full" / "summary.json"))["val_slot_stability"]
+    assert r2["slot_stability"] == pytest.approx(default, abs=1e-6)
+    with pytest.raises(SystemExit):
+        by_iterations(["--run-dir", str(tmp / "full"), "--iterations", "0"])
+    assert "--iterations [0]: each count must be at least 1" in capsys.readouterr().err
+
+
 def test_the_committed_gpu_checkpoint_loads_on_this_machine():
     """``pretrained/slate/Navigation5x5`` was written by orbax on a GPU (its metadata names
     ``cuda:0``); it must restore onto whatever device runs the tests and be found by name."""
