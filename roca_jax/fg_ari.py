@@ -70,12 +70,19 @@ def majority_slots(labels: jax.Array, ids: jax.Array, num_slots: int, num_ids: i
     -> ``(slot [B, num_ids] int32, present [B, num_ids] bool)``; id 0 (background) is never
     present.
     """
+    counts, present = _object_slot_counts(labels, ids, num_slots, num_ids)
+    return jnp.argmax(counts, axis=-1).astype(jnp.int32), present
+
+
+def _object_slot_counts(labels, ids, num_slots: int, num_ids: int):
+    """``(counts [B, num_ids, num_slots], present [B, num_ids])``: per image, how many of
+    each object's pixels every slot holds, and which objects (ids other than 0) appear."""
     b = labels.shape[0]
     lab = jax.nn.one_hot(labels.reshape(b, -1), num_slots, dtype=jnp.float32)
     obj = jax.nn.one_hot(ids.reshape(b, -1), num_ids, dtype=jnp.float32)
     counts = jnp.einsum("bpo,bpk->bok", obj, lab)
     present = (jnp.sum(counts, axis=-1) > 0) & (jnp.arange(num_ids) > 0)
-    return jnp.argmax(counts, axis=-1).astype(jnp.int32), present
+    return counts, present
 
 
 def slot_stability(labels_t, ids_t, labels_next, ids_next, num_slots: int, num_ids: int):
@@ -97,12 +104,8 @@ def object_binding(labels: jax.Array, ids: jax.Array, num_slots: int, num_ids: i
     (:func:`majority_slots`): 1 when one slot holds all of it, lower when slots split it.
     ``shared`` counts objects whose majority slot is also another present object's (slots
     that merge objects). FG-ARI falls for either reason; these two tell which."""
-    b = labels.shape[0]
-    lab = jax.nn.one_hot(labels.reshape(b, -1), num_slots, dtype=jnp.float32)
-    obj = jax.nn.one_hot(ids.reshape(b, -1), num_ids, dtype=jnp.float32)
-    counts = jnp.einsum("bpo,bpk->bok", obj, lab)  # [B, num_ids, num_slots]
+    counts, present = _object_slot_counts(labels, ids, num_slots, num_ids)
     total = jnp.sum(counts, axis=-1)
-    present = (total > 0) & (jnp.arange(num_ids) > 0)
     purity = jnp.where(present, jnp.max(counts, axis=-1) / jnp.maximum(total, 1.0), 0.0)
     slot = jnp.argmax(counts, axis=-1)
     same = (slot[:, :, None] == slot[:, None, :]) & present[:, :, None] & present[:, None, :]
