@@ -29,7 +29,12 @@ import numpy as np
 
 import envs
 from experiments.common import write_result
-from roca_jax.cli import default_preset, parse_overrides, request_gpu_determinism
+from roca_jax.cli import (
+    add_nondeterministic_argument,
+    default_preset,
+    parse_overrides,
+    request_gpu_determinism,
+)
 from roca_jax.pretrain import MEMBERS_BY, Pretrainer
 from roca_jax.slate import make_slate_config
 
@@ -87,9 +92,7 @@ def main(argv=None) -> dict:
                         choices=["default", "bfloat16", "tensorfloat32", "float32"])
     parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE")
     parser.add_argument("--out", default=None, help="JSON file for the results")
-    parser.add_argument("--nondeterministic", action="store_true",
-                        help="time XLA:GPU's faster nondeterministic kernels instead of the "
-                        "deterministic programs the command lines run by default")
+    add_nondeterministic_argument(parser, benchmark=True)
     args = parser.parse_args(argv)
     deterministic = request_gpu_determinism(not args.nondeterministic)
 

@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 
 from experiments.common import time_call, write_result
-from roca_jax.cli import request_gpu_determinism
+from roca_jax.cli import add_nondeterministic_argument, request_gpu_determinism
 from roca_jax.config import make_config, stack_configs
 from roca_jax.losses import Transition, make_models
 from roca_jax.replay import ReplayBuffer
@@ -116,9 +116,7 @@ def main(argv=None):
                         help="trainer preset of the whole-loop timing (quick: the CPU sizes, "
                         "where one paper-size update takes seconds)")
     parser.add_argument("--out", default=None)
-    parser.add_argument("--nondeterministic", action="store_true",
-                        help="time XLA:GPU's faster nondeterministic kernels instead of the "
-                        "deterministic programs the command lines run by default")
+    add_nondeterministic_argument(parser, benchmark=True)
     args = parser.parse_args(argv)
     deterministic = request_gpu_determinism(not args.nondeterministic)
     device = jax.devices()[0]

@@ -39,6 +39,19 @@ def request_gpu_determinism(deterministic: bool = True) -> bool:
     return True
 
 
+def add_nondeterministic_argument(parser, benchmark: bool = False) -> None:
+    """``--nondeterministic``, the opt-out of :func:`request_gpu_determinism`, for a command
+    line (``benchmark``: one that times programs rather than training)."""
+    if benchmark:
+        help_text = ("time XLA:GPU's faster nondeterministic kernels instead of the "
+                     "deterministic programs the command lines run by default")
+    else:
+        help_text = ("let XLA:GPU pick faster kernels that are not deterministic (by default "
+                     "GPU programs are: the same seed and config give the same numbers on "
+                     "the same card)")
+    parser.add_argument("--nondeterministic", action="store_true", help=help_text)
+
+
 def parse_value(text: str):
     """A JSON value (number, bool, list, quoted string) or else the text itself."""
     try:

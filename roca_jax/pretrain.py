@@ -44,6 +44,7 @@ from flax import struct
 import envs
 from roca_jax.checkpoint import Checkpointer
 from roca_jax.cli import (
+    add_nondeterministic_argument,
     default_preset,
     parse_overrides,
     parse_sweep,
@@ -523,10 +524,7 @@ def parse_args(argv=None):
                         "--sweep lr_encoder=1e-4,3e-4")
     parser.add_argument("--run-dir", default=None,
                         help="run folder (default checkpoints/slate/<Task>)")
-    parser.add_argument("--nondeterministic", action="store_true",
-                        help="let XLA:GPU pick faster kernels that are not deterministic (by "
-                        "default GPU programs are: the same seed and config give the same "
-                        "numbers on the same card)")
+    add_nondeterministic_argument(parser)
     parser.add_argument("--resume", action="store_true",
                         help="continue the run in the run folder from its newest checkpoint")
     parser.add_argument("--overwrite", action="store_true",

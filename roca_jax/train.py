@@ -40,6 +40,7 @@ import numpy as np
 import envs
 from roca_jax.checkpoint import Checkpointer
 from roca_jax.cli import (
+    add_nondeterministic_argument,
     default_preset,
     parse_overrides,
     parse_sweep,
@@ -112,10 +113,7 @@ def parse_args(argv=None):
                         help="spread the vmapped members over this many local devices "
                         "(default: all visible; lowered to a divisor of the member count)")
     parser.add_argument("--run-dir", default=None)
-    parser.add_argument("--nondeterministic", action="store_true",
-                        help="let XLA:GPU pick faster kernels that are not deterministic (by "
-                        "default GPU programs are: the same seed and config give the same "
-                        "numbers on the same card)")
+    add_nondeterministic_argument(parser)
     parser.add_argument("--resume", action="store_true",
                         help="continue the run in --run-dir from its newest checkpoint")
     parser.add_argument("--stop-after", type=int, default=None, metavar="N",
