@@ -26,6 +26,25 @@ def _pairs(x):
     return x * (x - 1.0) / 2.0
 
 
+def _ari(pred, true, num_pred: int, num_true: int, counted):
+    """ARI per image over the points where ``counted`` (float ``[B, P]``, 0 or 1) is 1."""
+    pred_1h = jax.nn.one_hot(pred, num_pred, dtype=jnp.float32)  # [B, P, Kp]
+    true_1h = jax.nn.one_hot(true, num_true, dtype=jnp.float32) * counted[..., None]
+    table = jnp.einsum("bpi,bpj->bij", true_1h, pred_1h)  # exact small integers in float32
+    rows = jnp.sum(table, axis=2)
+    cols = jnp.sum(table, axis=1)
+    n = jnp.sum(counted, axis=1)
+    index = jnp.sum(_pairs(table), axis=(1, 2))
+    sum_a = jnp.sum(_pairs(rows), axis=1)
+    sum_b = jnp.sum(_pairs(cols), axis=1)
+    expected = sum_a * sum_b / jnp.maximum(_pairs(n), 1.0)
+    maximum = 0.5 * (sum_a + sum_b)
+    denom = maximum - expected
+    safe = jnp.where(denom == 0, 1.0, denom)
+    ari = jnp.where(denom == 0, 1.0, (index - expected) / safe)
+    return jnp.where(n < 2, jnp.nan, ari)
+
+
 def fg_ari(pred: jax.Array, true: jax.Array, num_pred: int, num_true: int,
            background: int = 0) -> jax.Array:
     """FG-ARI per image.
@@ -37,24 +56,33 @@ def fg_ari(pred: jax.Array, true: jax.Array, num_pred: int, num_true: int,
     if pred.shape != true.shape:
         raise ValueError(f"pred shape {pred.shape} and true shape {true.shape} differ")
     b = pred.shape[0]
-    pred = pred.reshape(b, -1)
     true = true.reshape(b, -1)
-    fg = (true != background).astype(jnp.float32)
-    pred_1h = jax.nn.one_hot(pred, num_pred, dtype=jnp.float32)  # [B, P, Kp]
-    true_1h = jax.nn.one_hot(true, num_true, dtype=jnp.float32) * fg[..., None]  # [B, P, Kt]
-    table = jnp.einsum("bpi,bpj->bij", true_1h, pred_1h)  # exact small integers in float32
-    rows = jnp.sum(table, axis=2)
-    cols = jnp.sum(table, axis=1)
-    n = jnp.sum(fg, axis=1)
-    index = jnp.sum(_pairs(table), axis=(1, 2))
-    sum_a = jnp.sum(_pairs(rows), axis=1)
-    sum_b = jnp.sum(_pairs(cols), axis=1)
-    expected = sum_a * sum_b / jnp.maximum(_pairs(n), 1.0)
-    maximum = 0.5 * (sum_a + sum_b)
-    denom = maximum - expected
-    safe = jnp.where(denom == 0, 1.0, denom)
-    ari = jnp.where(denom == 0, 1.0, (index - expected) / safe)
-    return jnp.where(n < 2, jnp.nan, ari)
+    return _ari(pred.reshape(b, -1), true, num_pred, num_true,
+                (true != background).astype(jnp.float32))
+
+
+def ocrl_ari(attention: jax.Array, true: jax.Array, num_true: int,
+             background: int = 0) -> jax.Array:
+    """The ``ari`` that the OCRL code (the SLATE the paper uses) logs, per image, for comparing
+    with the paper's figure; it is not FG-ARI.
+
+    ``attention``: float ``[B, K, ...]``, each pixel's slot weights (summing to 1 over K);
+    ``true``: int ``[B, ...]`` ground-truth ids in ``[0, num_true)``. That code appends the
+    foreground mask to the background-zeroed attention maps as a (K+1)-th channel, takes the
+    first argmax over the K + 1 channels and scores it with the ARI over *every* pixel. A
+    foreground pixel goes to the mask channel (1) unless a slot's weight reaches 1.0 exactly,
+    and a background pixel to slot 0, so for slot attention that is not saturated the value
+    is the ARI of the foreground/background split alone, whatever the slots do. Returns
+    float32 ``[B]``."""
+    if attention.shape[:1] + attention.shape[2:] != true.shape:
+        raise ValueError(f"attention shape {attention.shape} is not [B, K] + the true shape "
+                         f"{true.shape}")
+    b, k = attention.shape[:2]
+    true = true.reshape(b, -1)
+    fg = (true != background).astype(attention.dtype)
+    channels = jnp.concatenate([attention.reshape(b, k, -1) * fg[:, None], fg[:, None]], 1)
+    pred = jnp.argmax(channels, axis=1)  # ties go to the first channel, as torch.argmax
+    return _ari(pred, true, k + 1, num_true, jnp.ones(true.shape, jnp.float32))
 
 
 def mean_fg_ari(values: jax.Array) -> jax.Array:

@@ -52,12 +52,12 @@ from roca_jax.cli import (
     sweep_members,
 )
 from roca_jax.config import stack_configs
-from roca_jax.fg_ari import fg_ari, object_binding, slot_stability
+from roca_jax.fg_ari import fg_ari, object_binding, ocrl_ari, slot_stability
 from roca_jax.slate import (
     PRESETS,
     Slate,
     SlateConfig,
-    attention_labels,
+    attention_maps,
     init_params,
     make_model,
     make_slate_config,
@@ -332,7 +332,8 @@ def _eval_fn(config: SlateConfig, num_ids: int):
     """Per-pair validation metrics of a batch of consecutive frames ``(t, t + 1)``, each
     ``[B]``: on frame t ``dvae_mse``, ``cross_entropy``, ``cross_entropy_other_slots`` (the
     decoder given the slots of another frame of the batch: the gap to ``cross_entropy`` is
-    what the slots tell the decoder), ``fg_ari`` and the sums of
+    what the slots tell the decoder), ``fg_ari``, ``ocrl_ari`` (the OCRL code's logged
+    ``ari``, :func:`~roca_jax.fg_ari.ocrl_ari`, beside the paper's figure) and the sums of
     :func:`~roca_jax.fg_ari.object_binding` ``purity``, ``shared``, ``objects`` (no dropout,
     Gumbel temperature ``tau``, fixed keys); and for slot pre-initialisation ``tracked`` (objects
     visible in both frames), ``kept`` (of those, objects whose majority slot at t + 1, with
@@ -341,8 +342,11 @@ def _eval_fn(config: SlateConfig, num_ids: int):
     model = make_model(config)
     r, k = config.resolution, config.num_slots
 
+    def maps_of(attention, shape):
+        return attention_maps(attention.reshape(-1, k, r, r), shape[1], shape[2])
+
     def labels_of(attention, shape):
-        return attention_labels(attention.reshape(-1, k, r, r), shape[1], shape[2])
+        return jnp.argmax(maps_of(attention, shape), axis=1).astype(jnp.int32)
 
     def fn(params, frames, masks, next_frames, next_masks, tau):
         images = preprocess(frames, r)
@@ -366,6 +370,7 @@ def _eval_fn(config: SlateConfig, num_ids: int):
         masks, next_masks = masks.astype(jnp.int32), next_masks.astype(jnp.int32)
         labels = labels_of(out["attention"], masks.shape)
         ari = fg_ari(labels, masks, k, num_ids)
+        ocrl = ocrl_ari(maps_of(out["attention"], masks.shape), masks, num_ids)
         purity, shared, objects = object_binding(labels, masks, k, num_ids)
         next_images = preprocess(next_frames, r)
         _, pre = model.apply(params, next_images, out["slots"], method=Slate.encode)
@@ -376,7 +381,8 @@ def _eval_fn(config: SlateConfig, num_ids: int):
         kept_random, _ = slot_stability(labels, masks, labels_of(fresh, masks.shape),
                                         next_masks, k, num_ids)
         return {"dvae_mse": mse, "cross_entropy": ce, "cross_entropy_other_slots": ce_other,
-                "fg_ari": ari, "purity": purity, "shared": shared, "objects": objects,
+                "fg_ari": ari, "ocrl_ari": ocrl, "purity": purity, "shared": shared,
+                "objects": objects,
                 "kept": kept,
                 "kept_random": kept_random, "tracked": tracked}
 
@@ -397,7 +403,7 @@ def evaluate(trainer: Pretrainer, params, data: FrameData, step: int,
              member: int = 0) -> dict[str, float]:
     """Held-out metrics over every frame that has a next frame in the same episode (batches
     of ``eval_batch``, the last one padded): means of ``dvae_mse``, ``cross_entropy``,
-    ``cross_entropy_other_slots``, ``fg_ari``; ``object_purity`` and
+    ``cross_entropy_other_slots``, ``fg_ari``, ``ocrl_ari``; ``object_purity`` and
     ``objects_sharing_a_slot`` (:func:`~roca_jax.fg_ari.object_binding`: objects split over
     slots, objects merged on one, over every object present); ``slot_stability`` and
     ``slot_stability_random`` (objects kept on their slot from t to t + 1 with and without slot
@@ -431,6 +437,7 @@ def evaluate(trainer: Pretrainer, params, data: FrameData, step: int,
             "cross_entropy": float(v["cross_entropy"].mean()),
             "cross_entropy_other_slots": float(v["cross_entropy_other_slots"].mean()),
             "fg_ari": float(np.nanmean(v["fg_ari"])),
+            "ocrl_ari": float(np.nanmean(v["ocrl_ari"])),
             "object_purity": float(v["purity"].sum()) / objects,
             "objects_sharing_a_slot": float(v["shared"].sum()) / objects,
             "slot_stability": float(v["kept"].sum()) / tracked,
@@ -795,7 +802,8 @@ def main(argv=None) -> dict:
                 v = last_val[0]
                 print(f"    held-out at step {step:,}: FG-ARI {v['fg_ari']:.4f} (object "
                       f"purity {v['object_purity']:.3f}, sharing a slot "
-                      f"{v['objects_sharing_a_slot']:.3f})  mse "
+                      f"{v['objects_sharing_a_slot']:.3f}; the OCRL code's ari "
+                      f"{v['ocrl_ari']:.3f})  mse "
                       f"{v['dvae_mse']:.3f}  ce {v['cross_entropy']:.3f} (other "
                       f"frame's slots {v['cross_entropy_other_slots']:.3f})  slots kept "
                       f"{v['slot_stability']:.3f} (random init "

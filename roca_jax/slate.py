@@ -813,15 +813,19 @@ def encode(params, images, key, init_slots=None, *, config: SlateConfig,
 encode_jit = jax.jit(encode, static_argnames=("config", "return_attention"))
 
 
+def attention_maps(attention: jax.Array, height: int, width: int) -> jax.Array:
+    """Attention maps ``[B, K, R, R]`` resized (bilinear) to ``[B, K, height, width]``."""
+    b, k = attention.shape[:2]
+    if attention.shape[-2:] == (height, width):
+        return attention
+    return jax.image.resize(attention, (b, k, height, width), "linear")
+
+
 def attention_labels(attention: jax.Array, height: int, width: int) -> jax.Array:
     """Per-pixel slot index at image resolution: attention maps ``[B, K, R, R]`` are resized
-    (bilinear) to ``[B, K, height, width]`` and the argmax over slots taken -> int32
-    ``[B, height, width]``."""
-    b, k = attention.shape[:2]
-    maps = attention
-    if attention.shape[-2:] != (height, width):
-        maps = jax.image.resize(attention, (b, k, height, width), "linear")
-    return jnp.argmax(maps, axis=1).astype(jnp.int32)
+    (bilinear, :func:`attention_maps`) to ``[B, K, height, width]`` and the argmax over slots
+    taken -> int32 ``[B, height, width]``."""
+    return jnp.argmax(attention_maps(attention, height, width), axis=1).astype(jnp.int32)
 
 
 @dataclasses.dataclass(frozen=True)

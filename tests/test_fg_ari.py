@@ -8,7 +8,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from roca_jax.fg_ari import fg_ari, majority_slots, mean_fg_ari, object_binding, slot_stability
+from roca_jax.fg_ari import (
+    fg_ari,
+    majority_slots,
+    mean_fg_ari,
+    object_binding,
+    ocrl_ari,
+    slot_stability,
+)
 from roca_jax.slate import attention_labels
 
 
@@ -148,3 +155,55 @@ def test_object_binding_tells_split_objects_from_merged_ones():
     # no object at all: nothing counted
     empty = object_binding(jnp.zeros((1, 4), jnp.int32), jnp.zeros((1, 4), jnp.int32), 3, 4)
     assert [float(x[0]) for x in empty] == [0.0, 0.0, 0.0]
+
+
+def all_pixel_ari(pred, true):
+    """contingency_ari over every pixel (nothing is background)."""
+    return contingency_ari(np.asarray(pred), np.asarray(true) + 1)
+
+
+def test_ocrl_ari_of_unsaturated_attention_is_the_foreground_split_alone():
+    # true [bg bg a a b b]; any attention below 1.0 sends every foreground pixel to the mask
+    # channel: pred [0 0 K K K K]. Table rows (2), (2), (2) over columns 0 and K (2, 4):
+    # index 3, expected 3 * 7 / 15 = 1.4, max 5 -> (3 - 1.4) / (5 - 1.4) = 4/9.
+    true = jnp.asarray([[0, 0, 1, 1, 2, 2]])
+    binding = np.array([[[0.9, 0.9, 0.99, 0.99, 0.0, 0.0],  # slot 0: object a
+                         [0.1, 0.1, 0.01, 0.01, 0.99, 0.99],  # slot 1: object b
+                         [0.0, 0.0, 0.0, 0.0, 0.01, 0.01]]], np.float32)
+    uniform = np.full((1, 3, 6), 1 / 3, np.float32)  # binds nothing
+    for attention in (binding, uniform):
+        value = float(ocrl_ari(jnp.asarray(attention), true, 3)[0])
+        assert value == pytest.approx(4 / 9, abs=1e-6)
+    # FG-ARI tells them apart: 1 for the binding slots, 0 for one slot holding everything.
+    assert ari(binding[0].argmax(0), true[0]) == pytest.approx(1.0)
+    assert ari(uniform[0].argmax(0), true[0]) == pytest.approx(0.0, abs=1e-7)
+
+
+def test_ocrl_ari_counts_slots_only_where_attention_is_exactly_one():
+    # One-hot attention ties with the mask channel and the first maximum (the slot) wins:
+    # pred [0 0 1 1 2 2], a perfect segmentation with background given.
+    true = jnp.asarray([[0, 0, 1, 1, 2, 2]])
+    one_hot = np.asarray(jax.nn.one_hot(jnp.asarray([0, 0, 1, 1, 2, 2]), 3).T[None])
+    assert float(ocrl_ari(jnp.asarray(one_hot), true, 3)[0]) == pytest.approx(1.0)
+    # With object a on slot 0 the background (slot 0 too) absorbs it: the same 4/9.
+    merged = np.asarray(jax.nn.one_hot(jnp.asarray([0, 0, 0, 0, 2, 2]), 3).T[None])
+    assert float(ocrl_ari(jnp.asarray(merged), true, 3)[0]) == pytest.approx(4 / 9, abs=1e-6)
+    with pytest.raises(ValueError, match="attention shape"):
+        ocrl_ari(jnp.zeros((1, 3, 5)), true, 3)
+
+
+def test_ocrl_ari_matches_the_recipe_written_in_numpy():
+    rng = np.random.default_rng(1)
+    batch, k, pixels = 12, 4, 50
+    true = rng.integers(0, 4, (batch, pixels))
+    logits = rng.normal(size=(batch, k, pixels)) * 3
+    attention = np.exp(logits) / np.exp(logits).sum(1, keepdims=True)
+    hard = rng.random((batch, pixels)) < 0.3  # a third of the pixels saturated exactly
+    attention = np.where(hard[:, None], np.eye(k)[logits.argmax(1)].transpose(0, 2, 1),
+                         attention).astype(np.float32)
+    ours = np.asarray(jax.jit(ocrl_ari, static_argnums=2)(jnp.asarray(attention),
+                                                         jnp.asarray(true), 4))
+    fg = (true != 0).astype(np.float32)
+    channels = np.concatenate([attention * fg[:, None], fg[:, None]], 1)
+    expected = [all_pixel_ari(np.argmax(c, 0), t) for c, t in zip(channels, true, strict=True)]
+    np.testing.assert_allclose(ours, expected, atol=2e-5)

@@ -275,6 +275,20 @@ def test_slot_stability_by_pre_initialised_iterations(runs, tmp_path, capsys):
     assert "--iterations [0]: each count must be at least 1" in capsys.readouterr().err
 
 
+def test_evaluate_slate_reports_the_run_s_own_held_out_metrics(runs, tmp_path):
+    from experiments.evaluate_slate import main as evaluate_slate
+
+    tmp = runs[0]
+    result = evaluate_slate(["--run-dirs", str(tmp / "full"), "--data-root",
+                             str(tmp / "data"), "--out", str(tmp_path / "e.json")])
+    (row,) = result["rows"]
+    summary = json.load(open(tmp / "full" / "summary.json"))
+    assert row["fg_ari"] == pytest.approx(summary["val_fg_ari"], abs=1e-6)
+    assert row["slot_stability"] == pytest.approx(summary["val_slot_stability"], abs=1e-6)
+    assert -1.0 <= row["ocrl_ari"] <= 1.0 and row["val_frames"] > 0
+    assert json.load(open(tmp_path / "e.json"))["rows"][0]["ocrl_ari"] == row["ocrl_ari"]
+
+
 def test_the_committed_gpu_checkpoint_loads_on_this_machine():
     """``pretrained/slate/Navigation5x5`` was written by orbax on a GPU (its metadata names
     ``cuda:0``); it must restore onto whatever device runs the tests and be found by name."""

@@ -1,0 +1,56 @@
+"""Held-out metrics of pre-trained SLATE encoders, beside the metric the paper's code logs.
+
+    python -m experiments.evaluate_slate [--run-dirs D ...] [--task navigation5x5]
+        [--data-root data/slate] [--out results.json]
+
+For each run folder (default: the task's checkpoint, found by name), runs
+:func:`roca_jax.pretrain.evaluate` on the run's held-out frames (collected first if absent)
+and prints every metric: FG-ARI, ``ocrl_ari`` (the OCRL code's logged ``ari``,
+:func:`roca_jax.fg_ari.ocrl_ari`, which for attention below 1.0 scores only the
+foreground/background split), object purity, objects sharing a slot, slot stability.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import os
+
+import jax
+
+from experiments.common import write_result
+from roca_jax.pretrain import Pretrainer, evaluate, find_checkpoint, load_params, val_envs
+from roca_jax.slate_data import load_or_collect
+
+
+def evaluate_run(run_dir: str, data_root: str) -> dict:
+    config, params = load_params(run_dir)
+    data = load_or_collect(config.task, config.val_frames, config.seed, "val", data_root,
+                           val_envs(config), verbose=True)
+    metrics = evaluate(Pretrainer(config), params, data, 10**9)  # past the temperature schedule
+    return {"run_dir": run_dir, "task": config.task, "val_frames": len(data), **metrics}
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--run-dirs", nargs="+", default=None,
+                        help="SLATE run folders (default: the task's checkpoint, by name)")
+    parser.add_argument("--task", default="navigation5x5")
+    parser.add_argument("--data-root", default=os.path.join("data", "slate"))
+    parser.add_argument("--out", default=None)
+    args = parser.parse_args(argv)
+    rows = []
+    for run_dir in args.run_dirs or [find_checkpoint(args.task)]:
+        row = evaluate_run(run_dir, args.data_root)
+        rows.append(row)
+        print(f"{run_dir}: FG-ARI {row['fg_ari']:.4f}, the OCRL code's ari "
+              f"{row['ocrl_ari']:.4f}, object purity {row['object_purity']:.3f}, sharing a "
+              f"slot {row['objects_sharing_a_slot']:.3f}, slots kept "
+              f"{row['slot_stability']:.3f} (random start {row['slot_stability_random']:.3f}) "
+              f"over {row['val_frames']} frames", flush=True)
+    return write_result({"device": jax.devices()[0].device_kind,
+                         "date": datetime.date.today().isoformat(), "rows": rows}, args.out)
+
+
+if __name__ == "__main__":
+    main()
