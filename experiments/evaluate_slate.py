@@ -1,9 +1,9 @@
 """Held-out metrics of pre-trained SLATE encoders, beside the metric the paper's code logs.
 
     python -m experiments.evaluate_slate [--run-dirs D ...] [--task navigation5x5]
-        [--data-root data/slate] [--out results.json]
+        [--preset paper|quick] [--data-root data/slate] [--out results.json]
 
-For each run folder (default: the task's checkpoint, found by name), runs
+For each run folder (default: the task's checkpoint of ``--preset``, found by name), runs
 :func:`roca_jax.pretrain.evaluate` on the run's held-out frames (collected first if absent)
 and prints every metric: FG-ARI, ``ocrl_ari`` (the OCRL code's logged ``ari``,
 :func:`roca_jax.fg_ari.ocrl_ari`, which for attention below 1.0 scores only the
@@ -36,11 +36,14 @@ def main(argv=None) -> dict:
     parser.add_argument("--run-dirs", nargs="+", default=None,
                         help="SLATE run folders (default: the task's checkpoint, by name)")
     parser.add_argument("--task", default="navigation5x5")
+    parser.add_argument("--preset", default=None,
+                        help="with no --run-dirs: the checkpoint of this preset (default: the "
+                        "paper's)")
     parser.add_argument("--data-root", default=os.path.join("data", "slate"))
     parser.add_argument("--out", default=None)
     args = parser.parse_args(argv)
     rows = []
-    for run_dir in args.run_dirs or [find_checkpoint(args.task)]:
+    for run_dir in args.run_dirs or [find_checkpoint(args.task, args.preset)]:
         row = evaluate_run(run_dir, args.data_root)
         rows.append(row)
         print(f"{run_dir}: FG-ARI {row['fg_ari']:.4f}, the OCRL code's ari "
