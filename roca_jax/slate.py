@@ -44,7 +44,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-from typing import Literal
+from typing import Any, Literal
 
 import flax.linen as nn
 import jax
@@ -74,7 +74,8 @@ def _uniform(bound: float):
 # ------------------------------------------------------------------------------- config
 #: The string fields of :class:`SlateConfig` and the values each may take.
 CHOICES = {"target_tokens": ("sample", "argmax"), "clip_norm_type": ("inf", "l2"),
-           "decoder_variant": ("ocrl", "v1"), "encoder_variant": ("ocrl", "v1")}
+           "decoder_variant": ("ocrl", "v1"), "encoder_variant": ("ocrl", "v1"),
+           "conv_dtype": ("float32", "bfloat16")}
 
 
 @struct.dataclass
@@ -134,6 +135,11 @@ class SlateConfig:
     #: True: straight-through hard Gumbel samples feed the dVAE decoder; False (the paper's
     #: setting): soft Gumbel-softmax.
     hard_gumbel: bool = static(False)
+    #: The arithmetic of the convolutions (the dVAE and the encoder's CNN, most of the
+    #: model's work): ``"float32"`` (the paper's) or ``"bfloat16"`` (inputs and kernels cast
+    #: to bfloat16, for speed on GPUs; parameters, optimizer state and everything after the
+    #: convolutions stay float32).
+    conv_dtype: Literal["float32", "bfloat16"] = static("float32")
     target_tokens: Literal["sample", "argmax"] = static("sample")
     #: Gradient clipping norm: "inf" (the largest absolute gradient over all parameters, the
     #: authors' ``clip_grad_norm_(..., 'inf')`` default) or "l2" (global L2 norm).
@@ -346,20 +352,22 @@ class ConvBlock(nn.Module):
     kernel: int
     stride: int = 1
     group_norm: bool = True
+    dtype: Any = jnp.float32  # the convolution's arithmetic (SlateConfig.conv_dtype)
 
     @nn.compact
     def __call__(self, x):
         pad = 0 if self.stride > 1 else self.kernel // 2
         x = nn.Conv(self.features, (self.kernel, self.kernel), self.stride, padding=pad,
-                    use_bias=not self.group_norm, kernel_init=_kaiming, name="conv")(x)
+                    use_bias=not self.group_norm, kernel_init=_kaiming, dtype=self.dtype,
+                    name="conv")(x)
         if self.group_norm:
             x = nn.GroupNorm(num_groups=1, epsilon=LN_EPS, name="norm")(x)
         return nn.relu(x)
 
 
-def _plain_conv(features, kernel, name):
+def _plain_conv(features, kernel, name, dtype=jnp.float32):
     return nn.Conv(features, (kernel, kernel), padding=kernel // 2, kernel_init=_xavier,
-                   name=name)
+                   dtype=dtype, name=name)
 
 
 class DVAE(nn.Module):
@@ -377,27 +385,28 @@ class DVAE(nn.Module):
     channels: int = 64
     hidden_layers: int = 6
     group_norm: bool = True
+    dtype: Any = jnp.float32  # the convolutions' arithmetic; outputs are float32
 
     def setup(self):
-        c, gn = self.channels, self.group_norm
+        c, gn, dt = self.channels, self.group_norm, self.dtype
         self.enc_layers = (
-            [ConvBlock(c, 4, 4, gn)]
-            + [ConvBlock(c, 1, 1, gn) for _ in range(self.hidden_layers)]
+            [ConvBlock(c, 4, 4, gn, dt)]
+            + [ConvBlock(c, 1, 1, gn, dt) for _ in range(self.hidden_layers)]
         )
-        self.enc_out = _plain_conv(self.vocab_size, 1, "enc_out")
+        self.enc_out = _plain_conv(self.vocab_size, 1, "enc_out", dt)
         up = []
         for _ in range(2):
-            up.append([ConvBlock(c, 3, 1, gn), ConvBlock(c, 1, 1, gn), ConvBlock(c, 1, 1, gn),
-                       ConvBlock(4 * c, 1, 1, gn)])
-        self.dec_in = ConvBlock(c, 1, 1, gn)
+            up.append([ConvBlock(c, 3, 1, gn, dt), ConvBlock(c, 1, 1, gn, dt),
+                       ConvBlock(c, 1, 1, gn, dt), ConvBlock(4 * c, 1, 1, gn, dt)])
+        self.dec_in = ConvBlock(c, 1, 1, gn, dt)
         self.dec_up = up
-        self.dec_out = _plain_conv(3, 1, "dec_out")
+        self.dec_out = _plain_conv(3, 1, "dec_out", dt)
 
     def encode(self, images: jax.Array) -> jax.Array:
         x = images
         for layer in self.enc_layers:
             x = layer(x)
-        return jax.nn.log_softmax(self.enc_out(x), axis=-1)
+        return jax.nn.log_softmax(self.enc_out(x).astype(jnp.float32), axis=-1)
 
     def decode(self, z: jax.Array) -> jax.Array:
         x = self.dec_in(z)
@@ -405,7 +414,7 @@ class DVAE(nn.Module):
             for layer in stage:
                 x = layer(x)
             x = pixel_shuffle(x, 2)
-        return self.dec_out(x)
+        return self.dec_out(x).astype(jnp.float32)
 
     def __call__(self, images, z):
         """Both halves (for ``init``): ``(log_probs, recon)``."""
@@ -423,13 +432,16 @@ class CNNEncoder(nn.Module):
     kernel: int = 5
     group_norm: bool = True
     torch_pos_init: bool = False  # torch's Conv2d default init for the position embedding
+    dtype: Any = jnp.float32  # the convolutions' arithmetic; the output is float32
 
     @nn.compact
     def __call__(self, images):
         x = images
         for i in range(self.layers - 1):
-            x = ConvBlock(self.channels, self.kernel, 1, self.group_norm, name=f"block_{i}")(x)
-        x = _plain_conv(self.channels, self.kernel, f"conv_{self.layers - 1}")(x)
+            x = ConvBlock(self.channels, self.kernel, 1, self.group_norm, self.dtype,
+                          name=f"block_{i}")(x)
+        x = _plain_conv(self.channels, self.kernel, f"conv_{self.layers - 1}", self.dtype)(x)
+        x = x.astype(jnp.float32)
         ramps = position_ramps(x.shape[-3], x.shape[-2])
         if self.torch_pos_init:  # kaiming_uniform(a=sqrt(5)) and bias: both +-1/sqrt(fan_in)
             init = dict(kernel_init=_uniform(0.5), bias_init=_uniform(0.5))
@@ -547,12 +559,13 @@ class SlotEncoder(nn.Module):
     group_norm: bool = True
     variant: str = "ocrl"  # SlateConfig.encoder_variant
     preinit_iterations: int = 0  # SlateConfig.preinit_iterations
+    conv_dtype: Any = jnp.float32  # SlateConfig.conv_dtype
 
     @nn.compact
     def __call__(self, images, init_slots=None, reinit=None):
         ocrl = self.variant == "ocrl"
         x = CNNEncoder(self.cnn_channels, self.cnn_layers, self.cnn_kernel, self.group_norm,
-                       torch_pos_init=ocrl, name="cnn")(images)
+                       torch_pos_init=ocrl, dtype=self.conv_dtype, name="cnn")(images)
         b = x.shape[0]
         x = x.reshape(b, -1, x.shape[-1])
         x = nn.LayerNorm(epsilon=LN_EPS, name="input_norm")(x)
@@ -709,12 +722,14 @@ class Slate(nn.Module):
 
     def setup(self):
         c = self.config
-        self.dvae = DVAE(c.vocab_size, c.dvae_channels, c.dvae_hidden_layers, c.conv_group_norm)
+        conv_dtype = jnp.dtype(c.conv_dtype)
+        self.dvae = DVAE(c.vocab_size, c.dvae_channels, c.dvae_hidden_layers, c.conv_group_norm,
+                         conv_dtype)
         self.encoder = SlotEncoder(c.num_slots, c.slot_size, c.slot_mlp_hidden,
                                    c.num_iterations, c.slot_heads, c.slot_epsilon,
                                    c.cnn_channels, c.cnn_layers, c.cnn_kernel,
                                    c.conv_group_norm, c.encoder_variant,
-                                   c.preinit_iterations)
+                                   c.preinit_iterations, conv_dtype)
         self.slot_proj = nn.Dense(c.d_model, use_bias=False, kernel_init=_xavier)
         self.decoder = TokenDecoder(c.vocab_size, c.token_grid ** 2, c.d_model,
                                     c.decoder_blocks, c.decoder_heads, c.ffn_multiplier,

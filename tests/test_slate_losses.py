@@ -117,3 +117,14 @@ def test_both_loss_terms_decrease_on_a_fixed_batch(thirty_steps):
     assert (metrics["grad_inf_norm"] > 0).all()
     np.testing.assert_allclose(metrics["lr_encoder"], 1e-3 * 0.5 ** (np.arange(30) / 20_000),
                                rtol=1e-6)
+
+
+def test_bfloat16_convolutions_train_with_float32_state():
+    config = slate_support.config().replace(conv_dtype="bfloat16").validate()
+    trainer = Pretrainer(config)
+    frames = slate_support.rollout()["frames"][:8]
+    state, metrics = trainer.train_chunk(trainer.init(), np.stack([frames] * 4))
+    metrics = jax.tree.map(np.asarray, metrics)
+    assert np.isfinite(metrics["loss"]).all() and (metrics["grad_inf_norm"] > 0).all()
+    assert metrics["dvae_mse"][-1] < metrics["dvae_mse"][0]
+    assert {leaf.dtype for leaf in jax.tree.leaves(state.params)} == {np.dtype("float32")}

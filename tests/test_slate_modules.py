@@ -382,3 +382,30 @@ def test_the_ocrl_encoder_uses_torchs_gru_and_position_embedding_init():
                          jax.random.key(0))["params"]["encoder"]
     assert sorted(legacy["slot_attention"]["gru"]) == ["hn", "hr", "hz", "in", "ir", "iz"]
     np.testing.assert_array_equal(legacy["cnn"]["pos_embed"]["bias"], 0.0)
+
+
+def test_bfloat16_convolutions_keep_float32_parameters_and_outputs_close_to_float32():
+    base = slate_support.config()
+    half = base.replace(conv_dtype="bfloat16").validate()
+    params = init_params(base, jax.random.key(0))
+    # The same parameters serve both: conv_dtype changes the arithmetic, not the variables.
+    assert jax.tree.structure(params) == jax.tree.structure(init_params(half, jax.random.key(0)))
+    images = preprocess(slate_support.rollout()["frames"][:4], base.resolution)
+    rngs = {"gumbel": jax.random.key(2), "slots": jax.random.key(3)}
+    full_out = make_model(base).apply(params, images, 1.0, False, rngs=rngs)
+    half_out = make_model(half).apply(params, images, 1.0, False, rngs=rngs)
+    for name in ("log_probs", "recon", "logits", "slots", "attention"):
+        assert half_out[name].dtype == jnp.float32, name
+        a, b = np.asarray(full_out[name]), np.asarray(half_out[name])
+        assert not np.array_equal(a, b), name  # bfloat16 arithmetic did happen
+        # bfloat16 keeps 8 bits of mantissa: relative errors of about 1e-2
+        assert np.abs(a - b).max() <= 0.05 * np.abs(a).max() + 1e-3, name
+    convs = jax.make_jaxpr(lambda p, x: make_model(half).apply(p, x, 1.0, False, rngs=rngs))(
+        params, images)
+    dtypes = {str(e.outvars[0].aval.dtype) for e in convs.jaxpr.eqns
+              if e.primitive.name == "conv_general_dilated"}
+    assert dtypes == {"bfloat16"}
+    with pytest.raises(ValueError, match="conv_dtype='float16' is not one of 'float32', "
+                                         "'bfloat16'"):
+        base.replace(conv_dtype="float16").validate()
+    assert SlateConfig.from_json(base.to_json()).conv_dtype == "float32"
