@@ -289,6 +289,33 @@ def test_evaluate_slate_reports_the_run_s_own_held_out_metrics(runs, tmp_path):
     assert json.load(open(tmp_path / "e.json"))["rows"][0]["ocrl_ari"] == row["ocrl_ari"]
 
 
+def test_export_writes_float16_parameters_that_load_as_float32(runs, tmp_path, capsys):
+    from experiments.export_slate import main as export_slate
+
+    tmp = runs[0]
+    dest = tmp_path / "exported"
+    result = export_slate(["--run-dir", str(tmp / "full"), "--to", str(dest), "--data-root",
+                           str(tmp / "data")])
+    assert sorted(os.listdir(dest)) == ["config.json", "curves.png", "export.json",
+                                        "metrics.jsonl", "params", "summary.json"]
+    _, original = load_params(str(tmp / "full"))
+    config, exported = load_params(str(dest))
+    assert config == load_params(str(tmp / "full"))[0]
+    for a, b in zip(jax.tree.leaves(original), jax.tree.leaves(exported), strict=True):
+        assert b.dtype == np.float32
+        np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-3, atol=1e-4)
+    assert not all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(original),
+                                                        jax.tree.leaves(exported), strict=True))
+    assert result["exported"]["fg_ari"] == pytest.approx(result["original"]["fg_ari"], abs=0.05)
+    assert json.load(open(dest / "export.json"))["dtype"] == "float16"
+    with pytest.raises(SystemExit):
+        export_slate(["--run-dir", str(tmp / "full"), "--to", str(dest), "--no-evaluate"])
+    assert "exists; pass --overwrite to replace it" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        export_slate(["--run-dir", str(tmp_path), "--to", str(tmp_path / "x")])
+    assert "is not a finished SLATE run (no config.json)" in capsys.readouterr().err
+
+
 def test_the_committed_gpu_checkpoint_loads_on_this_machine():
     """``pretrained/slate/Navigation5x5`` was written by orbax on a GPU (its metadata names
     ``cuda:0``); it must restore onto whatever device runs the tests and be found by name."""
