@@ -630,7 +630,9 @@ def main(argv=None) -> dict:
             if args.sweep or args.seeds != 1:
                 error("--resume continues the saved run with its own members; drop --seeds "
                       "and --sweep")
-            changed = _overrides(args, error)
+            # Settings repeated from the original command line are no change.
+            changed = {name: value for name, value in _overrides(args, error).items()
+                       if getattr(config, name) != value}
             fixed = sorted(set(changed) - set(RESUME_FIELDS))
             if fixed:
                 error(f"--resume keeps the saved config; {fixed} cannot change in a resumed "

@@ -109,6 +109,11 @@ def test_a_finished_run_carries_on_with_more_steps(runs, capsys):
               "--data-root", str(tmp / "data")])
     assert "['lr_encoder'] cannot change in a resumed run (only steps, epochs" in (
         capsys.readouterr().err)
+    # The original command line repeated with --resume: its settings are no change.
+    lr = saved["config"]["lr_encoder"]
+    same = main(["--resume", "--run-dir", str(tmp / "short"), "--set", f"lr_encoder={lr}",
+                 "--steps", "8", "--data-root", str(tmp / "data")])
+    assert same == longer and "nothing to do" in capsys.readouterr().out
     with pytest.raises(SystemExit):
         main(["--resume", "--run-dir", str(tmp / "short"), "--steps", "4",
               "--data-root", str(tmp / "data")])
