@@ -28,6 +28,7 @@ colours. The printed figures and the final summary are mean and std over seeds.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -141,6 +142,32 @@ def build_config(args, parser_error) -> TrainConfig:
     return make_config(task, preset, obs_mode=obs, algo=args.algo, **overrides)
 
 
+def check_resume_arguments(args, saved: TrainConfig, num_seeds: int, sweep: dict,
+                           parser_error) -> None:
+    """A resumed run keeps its saved config: ``--set``, ``--steps``, ``--seeds`` and
+    ``--sweep`` may only repeat what it was started with (the same command line with
+    ``--resume`` continues it); anything else is an error naming what differs, not a setting
+    silently dropped."""
+    overrides = parse_overrides(args.set, parser_error)
+    if args.steps is not None:
+        overrides["total_steps"] = args.steps
+    known = {f.name for f in dataclasses.fields(TrainConfig)}
+    unknown = sorted(set(overrides) - known)
+    if unknown:
+        parser_error(f"unknown config fields {unknown}")
+    differ = {name: (getattr(saved, name), value) for name, value in overrides.items()
+              if getattr(saved, name) != value}
+    if args.seeds != 1 and args.seeds != num_seeds:
+        differ["seeds"] = (num_seeds, args.seeds)
+    if args.sweep and parse_sweep(args.sweep, TrainConfig, parser_error) != sweep:
+        differ["sweep"] = (sweep, " ".join(args.sweep))
+    if differ:
+        said = ", ".join(f"{name} (saved {old!r}, given {new!r})"
+                         for name, (old, new) in differ.items())
+        parser_error(f"--resume continues the run with its saved config; these differ from "
+                     f"it: {said}. Drop them, or start a new run in another --run-dir")
+
+
 def find_or_pretrain_slate(config: TrainConfig, slate_overrides: list[str] = ()) -> str:
     """The SLATE run folder for ``config.task`` (:func:`roca_jax.pretrain.find_checkpoint`);
     when there is none, pre-train one first with ``config.slate_preset`` (said aloud), into
@@ -234,6 +261,7 @@ def main(argv=None) -> dict:
             config = TrainConfig.from_json(json.dumps(saved["config"]))
             num_seeds, first_seed = saved["seeds"], saved["first_seed"]
             sweep = saved.get("sweep", {})
+            check_resume_arguments(args, config, num_seeds, sweep, error)
             slate_dir = saved.get("slate_run_dir") or slate_dir
             print(f"resuming {args.run_dir} with its saved config ({num_seeds} seeds)")
         else:

@@ -56,12 +56,30 @@ def test_resume_continues_with_the_same_numbers(full_run, tmp_path):
     stopped = run(tmp_path, "split", "--stop-after", "1")
     assert stopped["stopped_at"] == 1
     assert len(rows(tmp_path / "split")) == 2
-    main(["--resume", "--run-dir", str(tmp_path / "split")])
+    # The original command line with --resume continues it (its settings are no change).
+    main(["--task", "navigation3x3", "--preset", "quick", "--steps", "64", "--seeds", "2",
+          "--run-dir", str(tmp_path / "split"), *TINY, "--resume"])
     a, b = rows(path), rows(tmp_path / "split")
     assert [(x["chunk"], x["seed"]) for x in a] == [(x["chunk"], x["seed"]) for x in b]
     for x, y in zip(a, b, strict=True):
         for key in ("critic_loss", "actor_loss", "transition_loss", "eval_return", "alpha"):
             assert x[key] == pytest.approx(y[key], rel=1e-5, abs=1e-7), key
+
+
+def test_resume_refuses_settings_that_differ_from_the_saved_run(full_run, capsys):
+    path, _ = full_run
+    for extra, said in [(["--set", "gamma=0.5"], "gamma (saved 0.99, given 0.5)"),
+                        (["--steps", "128"], "total_steps (saved 64, given 128)"),
+                        (["--seeds", "3"], "seeds (saved 2, given 3)")]:
+        with pytest.raises(SystemExit) as stop:
+            main(["--resume", "--run-dir", str(path), *extra])
+        assert stop.value.code == 2
+        err = capsys.readouterr().err
+        assert "--resume continues the run with its saved config; these differ" in err
+        assert said in err
+    with pytest.raises(SystemExit):
+        main(["--resume", "--run-dir", str(path), "--set", "gama=0.9"])
+    assert "unknown config fields ['gama']" in capsys.readouterr().err
 
 
 def test_non_finite_losses_stop_the_run_naming_the_loss_and_step(tmp_path, capsys):
