@@ -7,8 +7,8 @@
 #   DET=1     determinism: two 400-step paper-size SLATE runs, metrics compared
 #   OR=1      Object Reaching SLATE, paper sizes, 20k-step short schedule (resumes on a warm
 #             machine)
-#   SBENCH=1  bench_slate: matmul precision default/bfloat16, conv_dtype=bfloat16, and
-#             without the determinism flag
+#   SBENCH=1  bench_slate: matmul precision default/bfloat16, conv_dtype=bfloat16, four
+#             members by lax.map, and without the determinism flag
 #   NAV=1     a chunk of the Navigation5x5 SLATE on the paper's schedule (resumes from
 #             ../slate_nav_paper, or from runs/resume/slate_nav_paper when carried)
 # Set a step to 0 to skip it, e.g. `OR=0 NAV=0 LIMIT=300 bash experiments/gpu_call.sh`.
@@ -71,6 +71,8 @@ if [ "${SBENCH:-1}" = 1 ] && [ $(left) -gt 200 ]; then
   timeout 130 python3 -m experiments.bench_slate --batch-sizes 32 --calls 5 --precision default bfloat16 --out $OUT/bench_slate_det.json 2>&1 | tail -4
   st "bench_slate conv_dtype=bfloat16 (deterministic)"
   timeout 85 python3 -m experiments.bench_slate --batch-sizes 32 --calls 5 --set conv_dtype=bfloat16 --out $OUT/bench_slate_bf16conv.json 2>&1 | tail -3
+  st "bench_slate 4 members one after another (--members-by map)"
+  timeout 100 python3 -m experiments.bench_slate --batch-sizes 32 --calls 3 --seeds 4 --members-by map --out $OUT/bench_slate_map.json 2>&1 | tail -3
   st "bench_slate nondeterministic"
   timeout 85 python3 -m experiments.bench_slate --batch-sizes 32 --calls 5 --nondeterministic --out $OUT/bench_slate_nondet.json 2>&1 | tail -3
 fi
