@@ -19,14 +19,18 @@ import os
 import jax
 
 from experiments.common import write_result
-from roca_jax.pretrain import Pretrainer, evaluate, find_checkpoint, load_params, val_envs
-from roca_jax.slate_data import load_or_collect
+from roca_jax.pretrain import (
+    Pretrainer,
+    evaluate,
+    find_checkpoint,
+    load_params,
+    load_val_frames,
+)
 
 
 def evaluate_run(run_dir: str, data_root: str) -> dict:
     config, params = load_params(run_dir)
-    data = load_or_collect(config.task, config.val_frames, config.seed, "val", data_root,
-                           val_envs(config), verbose=True)
+    data = load_val_frames(config, data_root)
     metrics = evaluate(Pretrainer(config), params, data, 10**9)  # past the temperature schedule
     return {"run_dir": run_dir, "task": config.task, "val_frames": len(data), **metrics}
 

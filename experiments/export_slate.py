@@ -24,15 +24,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from roca_jax.checkpoint import Checkpointer
-from roca_jax.pretrain import Pretrainer, evaluate, load_params, val_envs
-from roca_jax.slate_data import load_or_collect
+from roca_jax.pretrain import Pretrainer, evaluate, load_params, load_val_frames
 
 FILES = ("config.json", "summary.json", "metrics.jsonl", "curves.png")
 DTYPES = ("float16", "float32")
 
 
-def export(run_dir: str, dest: str, dtype: str = "float16", overwrite: bool = False) -> str:
-    """Write the compact copy of ``run_dir`` to ``dest``; returns ``dest``."""
+def export(run_dir: str, dest: str, dtype: str = "float16", overwrite: bool = False):
+    """Write the compact copy of ``run_dir`` to ``dest``; returns the run's ``(config,
+    params)`` as loaded (float32)."""
     if dtype not in DTYPES:
         raise ValueError(f"dtype {dtype!r} is not one of {', '.join(DTYPES)}")
     for name in ("config.json", "summary.json"):
@@ -42,7 +42,7 @@ def export(run_dir: str, dest: str, dtype: str = "float16", overwrite: bool = Fa
         if not overwrite:
             raise FileExistsError(f"{dest} exists; pass --overwrite to replace it")
         shutil.rmtree(dest)
-    _, params = load_params(run_dir)
+    config, params = load_params(run_dir)
     if dtype == "float16":
         largest = max(float(jnp.max(jnp.abs(x))) for x in jax.tree.leaves(params))
         if largest >= float(np.finfo(np.float16).max):
@@ -55,7 +55,7 @@ def export(run_dir: str, dest: str, dtype: str = "float16", overwrite: bool = Fa
             shutil.copy2(os.path.join(run_dir, name), os.path.join(dest, name))
     Checkpointer(os.path.join(dest, "params"), keep=1).save(
         step, jax.tree.map(lambda x: x.astype(dtype), params))
-    return dest
+    return config, params
 
 
 def folder_bytes(path: str) -> int:
@@ -73,16 +73,15 @@ def main(argv=None) -> dict:
     parser.add_argument("--overwrite", action="store_true")
     args = parser.parse_args(argv)
     try:
-        dest = export(args.run_dir, args.to, args.dtype, args.overwrite)
+        config, original = export(args.run_dir, args.to, args.dtype, args.overwrite)
     except (FileNotFoundError, FileExistsError, ValueError) as err:
         parser.error(str(err))
+    dest = args.to
     result = {"run_dir": args.run_dir, "to": dest, "dtype": args.dtype,
               "params_bytes": folder_bytes(os.path.join(dest, "params")),
               "date": datetime.date.today().isoformat()}
     if not args.no_evaluate:
-        config, original = load_params(args.run_dir)
-        data = load_or_collect(config.task, config.val_frames, config.seed, "val",
-                               args.data_root, val_envs(config), verbose=True)
+        data = load_val_frames(config, args.data_root)
         trainer = Pretrainer(config)
         result["device"] = jax.devices()[0].device_kind
         result["original"] = evaluate(trainer, original, data, 10**9)

@@ -20,14 +20,18 @@ import os
 import jax
 
 from experiments.common import write_result
-from roca_jax.pretrain import Pretrainer, evaluate, find_checkpoint, load_params, val_envs
-from roca_jax.slate_data import load_or_collect
+from roca_jax.pretrain import (
+    Pretrainer,
+    evaluate,
+    find_checkpoint,
+    load_params,
+    load_val_frames,
+)
 
 
 def stability_by_iterations(run_dir: str, counts: list[int], data_root: str) -> list[dict]:
     config, params = load_params(run_dir)
-    data = load_or_collect(config.task, config.val_frames, config.seed, "val", data_root,
-                           val_envs(config), verbose=True)
+    data = load_val_frames(config, data_root)
     rows = []
     for n in counts:
         c = config.replace(preinit_iterations=n).validate()

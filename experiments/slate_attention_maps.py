@@ -22,9 +22,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from roca_jax.fg_ari import fg_ari
-from roca_jax.pretrain import find_checkpoint, load_params, val_envs
+from roca_jax.pretrain import find_checkpoint, load_params, load_val_frames
 from roca_jax.slate import attention_labels, encode_jit, preprocess
-from roca_jax.slate_data import load_or_collect
 
 #: Colours of slots 0..9 in the segmentation column (ids beyond repeat).
 PALETTE = np.array([(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40),
@@ -34,8 +33,7 @@ PALETTE = np.array([(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40)
 
 def attention_figure(run_dir: str, num_frames: int, data_root: str, out: str) -> dict:
     config, params = load_params(run_dir)
-    data = load_or_collect(config.task, config.val_frames, config.seed, "val", data_root,
-                           val_envs(config), verbose=True)
+    data = load_val_frames(config, data_root)
     idx = np.linspace(0, len(data) - 1, num_frames).astype(int)
     frames = np.asarray(data.frames[idx])
     slots, maps = encode_jit(params, frames, jax.random.key(0), config=config,

@@ -33,7 +33,7 @@ import optax
 from experiments.common import write_result
 from roca_jax.cli import parse_overrides
 from roca_jax.fg_ari import fg_ari, mean_fg_ari
-from roca_jax.pretrain import val_envs
+from roca_jax.pretrain import load_val_frames
 from roca_jax.slate import (
     SlotEncoder,
     attention_labels,
@@ -108,8 +108,7 @@ def main(argv=None) -> dict:
     # The frames SLATE pre-training of this task and preset uses (collected if absent).
     train = load_or_collect(config.task, config.num_frames, config.seed, "train",
                             args.data_root, config.collect_envs)
-    val = load_or_collect(config.task, config.val_frames, config.seed, "val",
-                          args.data_root, val_envs(config))
+    val = load_val_frames(config, args.data_root)
     num_ids = int(max(train.masks.max(), val.masks.max())) + 1
     model = Autoencoder(config)
     key = jax.random.key(args.seed)

@@ -281,11 +281,17 @@ class TrainConfig:
     @classmethod
     def from_json(cls, text: str) -> TrainConfig:
         data = json.loads(text)
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"unknown config fields {unknown}; known: {sorted(known)}")
+        check_field_names(data)
         return cls(**data)
+
+
+def check_field_names(names) -> None:
+    """Raise ``ValueError`` naming every one of ``names`` that is no :class:`TrainConfig`
+    field, with the known fields."""
+    known = {f.name for f in dataclasses.fields(TrainConfig)}
+    unknown = sorted(set(names) - known)
+    if unknown:
+        raise ValueError(f"unknown config fields {unknown}; known: {sorted(known)}")
 
 
 def stack_configs(configs: list):
@@ -401,10 +407,7 @@ def make_config(task: str, preset: str = "paper", **overrides) -> TrainConfig:
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; known presets: {', '.join(PRESETS)}")
     task = envs.resolve_name(task)
-    fields = {f.name for f in dataclasses.fields(TrainConfig)}
-    unknown = sorted(set(overrides) - fields)
-    if unknown:
-        raise ValueError(f"unknown config fields {unknown}; known: {sorted(fields)}")
+    check_field_names(overrides)
     algo = overrides.get("algo", "roca")
     by_algo = {**ALGO_DEFAULTS.get(algo, {}), **ALGO_FIXED.get(algo, {})}
     from_frames = {**by_algo, **overrides}.get("obs_mode", "state") != "state"

@@ -57,6 +57,7 @@ from roca_jax.slate import (
     PRESETS,
     Slate,
     SlateConfig,
+    attention_labels,
     attention_maps,
     init_params,
     make_model,
@@ -169,6 +170,14 @@ def val_envs(config: SlateConfig) -> int:
     contributes at least 8 consecutive frames (the slot pre-initialisation metric needs
     pairs of consecutive frames)."""
     return max(1, min(config.collect_envs, config.val_frames // 8))
+
+
+def load_val_frames(config: SlateConfig, root: str, recollect: bool = False,
+                    verbose: bool = True) -> FrameData:
+    """The run's held-out frames (:func:`~roca_jax.slate_data.load_or_collect`, collected
+    with :func:`val_envs` environments when not stored under ``root``)."""
+    return load_or_collect(config.task, config.val_frames, config.seed, "val", root,
+                           val_envs(config), recollect, verbose)
 
 
 def epoch_permutation(seed: int, epoch: int, count: int) -> np.ndarray:
@@ -342,11 +351,8 @@ def _eval_fn(config: SlateConfig, num_ids: int):
     model = make_model(config)
     r, k = config.resolution, config.num_slots
 
-    def maps_of(attention, shape):
-        return attention_maps(attention.reshape(-1, k, r, r), shape[1], shape[2])
-
     def labels_of(attention, shape):
-        return jnp.argmax(maps_of(attention, shape), axis=1).astype(jnp.int32)
+        return attention_labels(attention.reshape(-1, k, r, r), shape[1], shape[2])
 
     def fn(params, frames, masks, next_frames, next_masks, tau):
         images = preprocess(frames, r)
@@ -368,9 +374,10 @@ def _eval_fn(config: SlateConfig, num_ids: int):
             params, tokens, other,
             method=lambda m, t, z: m.decoder(t, m.slot_proj(z), deterministic=True)))
         masks, next_masks = masks.astype(jnp.int32), next_masks.astype(jnp.int32)
-        labels = labels_of(out["attention"], masks.shape)
+        maps = attention_maps(out["attention"].reshape(-1, k, r, r), *masks.shape[1:])
+        labels = attention_labels(maps, *masks.shape[1:])  # at mask resolution: argmax only
         ari = fg_ari(labels, masks, k, num_ids)
-        ocrl = ocrl_ari(maps_of(out["attention"], masks.shape), masks, num_ids)
+        ocrl = ocrl_ari(maps, masks, num_ids)
         purity, shared, objects = object_binding(labels, masks, k, num_ids)
         next_images = preprocess(next_frames, r)
         _, pre = model.apply(params, next_images, out["slots"], method=Slate.encode)
@@ -658,8 +665,7 @@ def main(argv=None) -> dict:
             config, members = members[0], None
         train_data = load_or_collect(config.task, config.num_frames, config.seed, "train",
                                      args.data_root, config.collect_envs, args.recollect_data)
-        val_data = load_or_collect(config.task, config.val_frames, config.seed, "val",
-                                   args.data_root, val_envs(config), args.recollect_data)
+        val_data = load_val_frames(config, args.data_root, args.recollect_data)
     except (ValueError, FileNotFoundError, json.JSONDecodeError) as err:
         error(str(err))
     if val_data.masks is None:

@@ -28,7 +28,6 @@ colours. The printed figures and the final summary are mean and std over seeds.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import sys
@@ -54,6 +53,7 @@ from roca_jax.config import (
     PIXEL_ALGOS,
     PRESETS,
     TrainConfig,
+    check_field_names,
     make_config,
     stack_configs,
 )
@@ -151,10 +151,10 @@ def check_resume_arguments(args, saved: TrainConfig, num_seeds: int, sweep: dict
     overrides = parse_overrides(args.set, parser_error)
     if args.steps is not None:
         overrides["total_steps"] = args.steps
-    known = {f.name for f in dataclasses.fields(TrainConfig)}
-    unknown = sorted(set(overrides) - known)
-    if unknown:
-        parser_error(f"unknown config fields {unknown}")
+    try:
+        check_field_names(overrides)
+    except ValueError as err:
+        parser_error(str(err))
     differ = {name: (getattr(saved, name), value) for name, value in overrides.items()
               if getattr(saved, name) != value}
     if args.seeds != 1 and args.seeds != num_seeds:
