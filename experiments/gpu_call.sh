@@ -9,6 +9,11 @@
 #             machine)
 #   SBENCH=1  bench_slate: matmul precision default/bfloat16, conv_dtype=bfloat16, four
 #             members by lax.map, and without the determinism flag
+#   NAVPIX=1  issue 6: ROCA from pixels on Navigation5x5, paper preset, 3 vmapped seeds, bf16
+#             matmuls and replay, checkpointed every 10 evaluations and at the time limit
+#             (resumes on a warm machine); metrics, config and log come back
+#   LBENCH=0  issue 6's whole-loop benchmark from pixels (bench_updates --loop-only, 1 and 8
+#             seeds)
 #   NAV=1     a chunk of the Navigation5x5 SLATE on the paper's schedule (resumes from
 #             ../slate_nav_paper, or from runs/resume/slate_nav_paper when carried)
 # Set a step to 0 to skip it, e.g. `OR=0 NAV=0 LIMIT=300 bash experiments/gpu_call.sh`.
@@ -75,6 +80,17 @@ if [ "${SBENCH:-1}" = 1 ] && [ $(left) -gt 200 ]; then
   timeout 100 python3 -m experiments.bench_slate --batch-sizes 32 --calls 3 --seeds 4 --members-by map --out $OUT/bench_slate_map.json 2>&1 | tail -3
   st "bench_slate nondeterministic"
   timeout 85 python3 -m experiments.bench_slate --batch-sizes 32 --calls 5 --nondeterministic --out $OUT/bench_slate_nondet.json 2>&1 | tail -3
+fi
+if [ "${NAVPIX:-1}" = 1 ] && [ $(left) -gt 150 ]; then
+  R=../nav_pixels; TL=$(( $(left) - 60 ))
+  if [ -d $R/checkpoints ]; then PXRES="--resume"; else PXRES=""; rm -rf $R; fi
+  st "navigation5x5 from pixels, 3 seeds $PXRES, time-limit $TL"
+  timeout $(( $(left) - 15 )) python3 -m roca_jax.train --task navigation5x5 --preset paper --seeds 3 $PXRES --set compute_dtype=bfloat16 --set replay_dtype=bfloat16 --run-dir $R --time-limit $TL --checkpoint-every 10 2>&1 | tee $OUT/nav_pixels_$(date +%H%M).txt | grep -v "^\s*$" | tail -20
+  mkdir -p $OUT/nav_pixels; cp $R/metrics.jsonl $R/config.json $R/*.png $OUT/nav_pixels/ 2>/dev/null
+fi
+if [ "${LBENCH:-0}" = 1 ] && [ $(left) -gt 150 ]; then
+  st "whole loop from pixels, 1 and 8 seeds"
+  timeout $(( $(left) - 10 )) python3 -m experiments.bench_updates --loop-only --obs slots --seeds 1 8 --dtypes bfloat16 --repeats 2 --out $OUT/bench_loop_pixels.json 2>&1 | tail -8 | tee $OUT/bench_loop_pixels.txt
 fi
 if [ "${NAV:-1}" = 1 ] && [ $(left) -gt 150 ]; then
   R=../slate_nav_paper

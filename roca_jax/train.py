@@ -7,9 +7,10 @@ writes the same run folder.
 
 The run folder (``--run-dir``, default ``runs/<task>-<preset>-<obs>-s<seeds>``) receives
 ``config.json``, ``metrics.jsonl`` (one line per evaluation and seed), TensorBoard event files
-under ``tb/``, orbax checkpoints under ``checkpoints/`` (after every evaluation, the newest two
-kept) and ``eval_curve.png``. ``--resume`` continues a run from its newest checkpoint with the
-run's saved config and gives the same numbers as a run that was never interrupted.
+under ``tb/``, orbax checkpoints under ``checkpoints/`` (after every evaluation, or every
+``--checkpoint-every`` N-th, the newest two kept) and ``eval_curve.png``. ``--resume``
+continues a run from its newest checkpoint with the run's saved config and gives the same
+numbers as a run that was never interrupted.
 
 Observations (``--obs``): ``slots`` (the default for the paper's tasks; ROCA) reads rendered
 frames through the frozen pre-trained SLATE of the task, found by task name
@@ -120,6 +121,15 @@ def parse_args(argv=None):
     parser.add_argument("--stop-after", type=int, default=None, metavar="N",
                         help="stop after N evaluations in this invocation (checkpointed; "
                         "continue with --resume), e.g. to split a run across sessions")
+    parser.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
+                        help="stop after the first evaluation that ends this many seconds "
+                        "after the start (checkpointed; continue with --resume): for machines "
+                        "lent for a fixed time")
+    parser.add_argument("--checkpoint-every", type=int, default=1, metavar="N",
+                        help="checkpoint after every N-th evaluation (default 1), and always "
+                        "after the last one of this invocation: a checkpoint holds the whole "
+                        "replay buffer, gigabytes at the paper's sizes; a crash loses at most "
+                        "the N - 1 evaluations since the last one")
     return parser.parse_args(argv)
 
 
@@ -249,6 +259,13 @@ def main(argv=None) -> dict:
 
     if args.seeds < 1:
         error(f"--seeds={args.seeds} must be at least 1")
+    if args.checkpoint_every < 1:
+        error(f"--checkpoint-every={args.checkpoint_every} must be at least 1")
+    if args.time_limit is not None and not args.time_limit > 0:
+        error(f"--time-limit={args.time_limit} must be positive")
+    if args.stop_after is not None and args.stop_after < 1:
+        error(f"--stop-after={args.stop_after} must be at least 1")
+    t_start = time.perf_counter()
     slate_dir = args.slate_run_dir
     try:
         if args.resume:
@@ -365,7 +382,10 @@ def main(argv=None) -> dict:
                   f"{ckpt.latest_step()} in {ckpt.directory}", file=sys.stderr)
             raise SystemExit(1)
         log.write(i + 1, metrics)
-        ckpt.save(i + 1, runner)
+        if args.time_limit is not None and time.perf_counter() - t_start > args.time_limit:
+            stop = i + 1  # checkpoint and stop here
+        if (i + 1) % args.checkpoint_every == 0 or i + 1 == stop:
+            ckpt.save(i + 1, runner)
         done = (i + 1) / config.num_evals
         bar = "#" * int(20 * done) + "." * (20 - int(20 * done))
         ret = metrics["eval_return"]
@@ -383,6 +403,8 @@ def main(argv=None) -> dict:
                   f"{metrics['eval_return_sampled'][index].mean():+.3f}  train return "
                   f"{metrics['train_return'][index].mean():+.3f}  alpha "
                   f"{metrics['alpha'][index].mean():.4f}", flush=True)
+        if i + 1 == stop:
+            break
     log.close()
     if stop < config.num_evals:
         print(f"stopped after evaluation {stop} of {config.num_evals}; continue with "

@@ -66,6 +66,24 @@ def test_resume_continues_with_the_same_numbers(full_run, tmp_path):
             assert x[key] == pytest.approx(y[key], rel=1e-5, abs=1e-7), key
 
 
+def test_a_time_limit_and_sparse_checkpoints_stop_and_resume_with_the_same_numbers(
+        full_run, tmp_path):
+    path, _ = full_run
+    # A limit that has passed by the first evaluation: the run stops there, checkpointed even
+    # though --checkpoint-every would skip evaluation 1.
+    stopped = run(tmp_path, "timed", "--time-limit", "1e-6", "--checkpoint-every", "5")
+    assert stopped["stopped_at"] == 1
+    assert sorted(os.listdir(tmp_path / "timed" / "checkpoints")) == ["1"]
+    main(["--resume", "--run-dir", str(tmp_path / "timed"), "--checkpoint-every", "3"])
+    # Evaluation 2 is not checkpointed, evaluation 3 (a multiple of 3, and the last) is.
+    assert sorted(os.listdir(tmp_path / "timed" / "checkpoints")) == ["1", "3"]
+    a, b = rows(path), rows(tmp_path / "timed")
+    assert [(x["chunk"], x["seed"]) for x in a] == [(x["chunk"], x["seed"]) for x in b]
+    for x, y in zip(a, b, strict=True):
+        for key in ("critic_loss", "actor_loss", "eval_return", "alpha"):
+            assert x[key] == pytest.approx(y[key], rel=1e-5, abs=1e-7), key
+
+
 def test_resume_refuses_settings_that_differ_from_the_saved_run(full_run, capsys):
     path, _ = full_run
     for extra, said in [(["--set", "gamma=0.5"], "gamma (saved 0.99, given 0.5)"),
@@ -99,6 +117,9 @@ def test_non_finite_losses_stop_the_run_naming_the_loss_and_step(tmp_path, capsy
       "batch_size=999 is larger than prefill_steps=16"),
      (["--set", "gama=0.9"], r"unknown config fields \['gama'\]"),
      (["--seeds", "0"], "--seeds=0 must be at least 1"),
+     (["--checkpoint-every", "0"], "--checkpoint-every=0 must be at least 1"),
+     (["--time-limit", "-5"], "--time-limit=-5.0 must be positive"),
+     (["--stop-after", "0"], "--stop-after=0 must be at least 1"),
      (["--sweep", "batch_size=8,16"], "batch_size fixes shapes or loop lengths"),
      (["--sweep", "gama=0.9,0.99"], "unknown config field 'gama'"),
      (["--sweep", "gamma=0.9,fast"], r"values \['fast'\] are not numbers"),
