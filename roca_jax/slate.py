@@ -765,13 +765,20 @@ def make_model(config: SlateConfig) -> Slate:
 
 
 def init_params(config: SlateConfig, key) -> dict:
-    """Parameters ``{"params": {"dvae", "encoder", "slot_proj", "decoder"}}``."""
+    """Parameters ``{"params": {"dvae", "encoder", "slot_proj", "decoder"}}``.
+
+    Compiled as one program: flax's ``init`` runs the whole forward pass, which op by op
+    (each primitive dispatched and compiled on its own) takes twice as long on a CPU."""
     r = config.resolution
     images = jnp.zeros((1, r, r, 3), jnp.float32)
-    k_params, k_gumbel, k_slots = jax.random.split(key, 3)
-    return make_model(config).init(
-        {"params": k_params, "gumbel": k_gumbel, "slots": k_slots}, images, 1.0, False
-    )
+
+    def init(key):
+        k_params, k_gumbel, k_slots = jax.random.split(key, 3)
+        return make_model(config).init(
+            {"params": k_params, "gumbel": k_gumbel, "slots": k_slots}, images, 1.0, False
+        )
+
+    return jax.jit(init)(key)
 
 
 # ------------------------------------------------------------------- encoder interface

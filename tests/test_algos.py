@@ -73,7 +73,7 @@ def updated():
     for algo in UPDATED_ALGOS:
         trainer = build(algo)
         key = jax.random.key(0)
-        ts = trainer.init_train_state(key, trainer.config)
+        ts = jax.jit(trainer.init_train_state)(key, trainer.config)
         buffer = random_buffer(trainer, key)
         new, metrics = jax.jit(trainer.update)(ts, buffer, key, trainer.config)
         out[algo] = trainer, ts, new, jax.tree.map(np.asarray, metrics)

@@ -423,6 +423,8 @@ def test_scripted_controller_reaches_the_target(reaching, resets, vstep):
         np.testing.assert_allclose(np.asarray(reward)[live], np.asarray(info["is_success"])[live])
         length += live
         finished |= np.asarray(term | trunc)
+        if finished.all():
+            break
     assert success.mean() >= 0.95
     assert not distractor.any()
     assert length[success].max() < 30

@@ -389,11 +389,14 @@ def test_bfloat16_convolutions_keep_float32_parameters_and_outputs_close_to_floa
     half = base.replace(conv_dtype="bfloat16").validate()
     params = init_params(base, jax.random.key(0))
     # The same parameters serve both: conv_dtype changes the arithmetic, not the variables.
-    assert jax.tree.structure(params) == jax.tree.structure(init_params(half, jax.random.key(0)))
+    assert jax.tree.structure(params) == jax.tree.structure(
+        jax.eval_shape(lambda k: init_params(half, k), jax.random.key(0)))
     images = preprocess(slate_support.rollout()["frames"][:4], base.resolution)
     rngs = {"gumbel": jax.random.key(2), "slots": jax.random.key(3)}
-    full_out = make_model(base).apply(params, images, 1.0, False, rngs=rngs)
-    half_out = make_model(half).apply(params, images, 1.0, False, rngs=rngs)
+    full_out = jax.jit(lambda p, x: make_model(base).apply(p, x, 1.0, False, rngs=rngs))(
+        params, images)
+    half_out = jax.jit(lambda p, x: make_model(half).apply(p, x, 1.0, False, rngs=rngs))(
+        params, images)
     for name in ("log_probs", "recon", "logits", "slots", "attention"):
         assert half_out[name].dtype == jnp.float32, name
         a, b = np.asarray(full_out[name]), np.asarray(half_out[name])

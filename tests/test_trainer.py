@@ -156,7 +156,7 @@ def test_evaluation_reports_the_greedy_and_the_sampled_policy(trainer):
     sampled one draws uniformly; each must equal that policy run on its own key."""
     from roca_jax.evaluation import run_episodes
 
-    ts = trainer.init_train_state(jax.random.key(0), trainer.config)
+    ts = jax.jit(trainer.init_train_state)(jax.random.key(0), trainer.config)
     actor = jax.tree.map(jnp.zeros_like, ts.actor)
     key = jax.random.key(7)
     out = jax.jit(trainer.evaluate)(actor, key)
