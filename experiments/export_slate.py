@@ -1,19 +1,24 @@
 """Copy a finished SLATE run into a compact folder to commit, e.g. under ``pretrained/slate``.
 
     python -m experiments.export_slate --run-dir D --to pretrained/slate/<Task>
-        [--dtype float16|float32] [--data-root data/slate] [--no-evaluate] [--overwrite]
+        [--dtype float16|float32] [--data-root data/slate] [--eval-frames N] [--no-evaluate]
+        [--overwrite]
 
 Copies ``config.json``, ``summary.json``, ``metrics.jsonl`` and ``curves.png`` and writes the
 newest parameters alone under ``params/`` in ``--dtype``: ``float16`` halves the size (an
 Object Reaching SLATE's 5.4M parameters take 21.6 MB in float32, over the 20 MB a committed
 checkpoint may take) and :func:`roca_jax.pretrain.load_params` restores them as float32.
 Unless ``--no-evaluate``, both versions are evaluated on the run's held-out frames and the
-metrics written to ``export.json`` in the new folder, so the rounding's cost is on record.
+metrics written to ``export.json`` in the new folder, so the rounding's cost is on record
+(``--eval-frames N``: on about N held-out frames only, every time step of the first
+environments of the collection, since a paper-size model takes minutes per thousand frames
+on a CPU).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime
 import json
 import os
@@ -25,6 +30,7 @@ import numpy as np
 
 from roca_jax.checkpoint import Checkpointer
 from roca_jax.pretrain import Pretrainer, evaluate, load_params, load_val_frames
+from roca_jax.slate_data import FrameData
 
 FILES = ("config.json", "summary.json", "metrics.jsonl", "curves.png")
 DTYPES = ("float16", "float32")
@@ -58,6 +64,19 @@ def export(run_dir: str, dest: str, dtype: str = "float16", overwrite: bool = Fa
     return config, params
 
 
+def first_environments(data: FrameData, frames: int) -> FrameData:
+    """About ``frames`` held-out frames: every time step of the first collection
+    environments. The frames are stored time-major (frame ``i + num_envs`` is frame ``i``'s
+    successor), so the first frames alone would be the episodes' starts, without pairs."""
+    per_env = -(-len(data) // data.num_envs)
+    envs = min(data.num_envs, -(-frames // per_env))
+    keep = np.flatnonzero(np.arange(len(data)) % data.num_envs < envs)
+    return dataclasses.replace(
+        data, frames=data.frames[keep], episode_start=data.episode_start[keep],
+        masks=None if data.masks is None else data.masks[keep],
+        meta={**data.meta, "num_envs": envs})
+
+
 def folder_bytes(path: str) -> int:
     return sum(os.path.getsize(os.path.join(d, f)) for d, _, files in os.walk(path)
                for f in files)
@@ -69,9 +88,14 @@ def main(argv=None) -> dict:
     parser.add_argument("--to", required=True, help="the new folder")
     parser.add_argument("--dtype", default="float16", choices=DTYPES)
     parser.add_argument("--data-root", default=os.path.join("data", "slate"))
+    parser.add_argument("--eval-frames", type=int, default=None, metavar="N",
+                        help="evaluate on about N held-out frames, every time step of the first "
+                        "collection environments (default: all)")
     parser.add_argument("--no-evaluate", action="store_true")
     parser.add_argument("--overwrite", action="store_true")
     args = parser.parse_args(argv)
+    if args.eval_frames is not None and args.eval_frames < 2:
+        parser.error(f"--eval-frames={args.eval_frames} must be at least 2")
     try:
         config, original = export(args.run_dir, args.to, args.dtype, args.overwrite)
     except (FileNotFoundError, FileExistsError, ValueError) as err:
@@ -82,6 +106,9 @@ def main(argv=None) -> dict:
               "date": datetime.date.today().isoformat()}
     if not args.no_evaluate:
         data = load_val_frames(config, args.data_root)
+        if args.eval_frames is not None and args.eval_frames < len(data):
+            data = first_environments(data, args.eval_frames)
+        result["eval_frames"] = len(data)
         trainer = Pretrainer(config)
         result["device"] = jax.devices()[0].device_kind
         result["original"] = evaluate(trainer, original, data, 10**9)
