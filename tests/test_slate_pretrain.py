@@ -316,6 +316,14 @@ def test_export_writes_float16_parameters_that_load_as_float32(runs, tmp_path, c
     with pytest.raises(SystemExit):
         export_slate(["--run-dir", str(tmp / "full"), "--to", str(dest), "--no-evaluate"])
     assert "exists; pass --overwrite to replace it" in capsys.readouterr().err
+    val_frames = result["eval_frames"]
+    assert val_frames > 8
+    again = export_slate(["--run-dir", str(tmp / "full"), "--to", str(dest), "--data-root",
+                          str(tmp / "data"), "--overwrite", "--eval-frames", "8"])
+    assert again["eval_frames"] == json.load(open(dest / "export.json"))["eval_frames"] == 8
+    with pytest.raises(SystemExit):
+        export_slate(["--run-dir", str(tmp / "full"), "--to", str(dest), "--eval-frames", "1"])
+    assert "--eval-frames=1 must be at least 2" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         export_slate(["--run-dir", str(tmp_path), "--to", str(tmp_path / "x")])
     assert "is not a finished SLATE run (no config.json)" in capsys.readouterr().err
@@ -341,17 +349,25 @@ def test_the_committed_gpu_checkpoint_loads_on_this_machine():
     assert slots.shape == (2, 6, 64) and bool(np.all(np.isfinite(np.asarray(slots))))
 
 
-def test_the_committed_quick_object_reaching_slate_serves_only_the_quick_preset():
+def test_the_committed_object_reaching_slates_serve_their_presets():
+    """``ObjectReaching-quick`` (CPU) serves the quick preset only; ``ObjectReaching`` (paper
+    sizes, trained on a GPU, stored in float16) the paper's, restored as float32."""
     repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    committed = os.path.join(repo, "pretrained", "slate", "ObjectReaching-quick")
-    assert find_checkpoint("object_reaching", "quick") == committed
-    with pytest.raises(FileNotFoundError, match="of the 'paper' preset for task 'ObjectReaching'"):
-        find_checkpoint("object_reaching", "paper")
-    encoder = SlateEncoder.from_task("object_reaching", "quick")
-    assert (encoder.config.num_slots, encoder.config.slot_size, encoder.config.resolution) == (
-        10, 32, 32)
-    slots = encoder(np.zeros((2, 64, 64, 3), np.uint8), jax.random.key(0))
-    assert slots.shape == (2, 10, 32) and bool(np.all(np.isfinite(np.asarray(slots))))
+    quick = os.path.join(repo, "pretrained", "slate", "ObjectReaching-quick")
+    paper = os.path.join(repo, "pretrained", "slate", "ObjectReaching")
+    assert find_checkpoint("object_reaching", "quick") == quick
+    assert find_checkpoint("object_reaching", "paper") == paper
+    for preset, sizes in (("quick", (10, 32, 32)), ("paper", (10, 192, 64))):
+        encoder = SlateEncoder.from_task("object_reaching", preset)
+        c = encoder.config
+        assert (c.num_slots, c.slot_size, c.resolution) == sizes, preset
+        slots = encoder(np.zeros((2, 64, 64, 3), np.uint8), jax.random.key(0))
+        assert slots.shape == (2, *sizes[:2]) and bool(np.all(np.isfinite(np.asarray(slots))))
+    _, params = load_params(paper)
+    assert {leaf.dtype for leaf in jax.tree.leaves(params)} == {np.dtype(np.float32)}
+    with open(os.path.join(paper, "export.json")) as f:
+        export = json.load(f)
+    assert export["dtype"] == "float16" and export["params_bytes"] < 20e6
 
 
 def test_the_committed_quick_slate_reproduces_its_recorded_held_out_metrics(tmp_path):
