@@ -53,34 +53,21 @@ def test_a_run_leaves_config_metrics_events_checkpoints_and_curve(full_run):
 
 def test_resume_continues_with_the_same_numbers(full_run, tmp_path):
     path, _ = full_run
-    stopped = run(tmp_path, "split", "--stop-after", "1")
+    # A time limit that has passed by the first evaluation: the run stops there,
+    # checkpointed even though --checkpoint-every would skip evaluation 1.
+    stopped = run(tmp_path, "split", "--time-limit", "1e-6", "--checkpoint-every", "5")
     assert stopped["stopped_at"] == 1
     assert len(rows(tmp_path / "split")) == 2
+    assert sorted(os.listdir(tmp_path / "split" / "checkpoints")) == ["1"]
     # The original command line with --resume continues it (its settings are no change).
     main(["--task", "navigation3x3", "--preset", "quick", "--steps", "64", "--seeds", "2",
-          "--run-dir", str(tmp_path / "split"), *TINY, "--resume"])
+          "--run-dir", str(tmp_path / "split"), *TINY, "--resume", "--checkpoint-every", "3"])
+    # Evaluation 2 is not checkpointed, evaluation 3 (a multiple of 3, and the last) is.
+    assert sorted(os.listdir(tmp_path / "split" / "checkpoints")) == ["1", "3"]
     a, b = rows(path), rows(tmp_path / "split")
     assert [(x["chunk"], x["seed"]) for x in a] == [(x["chunk"], x["seed"]) for x in b]
     for x, y in zip(a, b, strict=True):
         for key in ("critic_loss", "actor_loss", "transition_loss", "eval_return", "alpha"):
-            assert x[key] == pytest.approx(y[key], rel=1e-5, abs=1e-7), key
-
-
-def test_a_time_limit_and_sparse_checkpoints_stop_and_resume_with_the_same_numbers(
-        full_run, tmp_path):
-    path, _ = full_run
-    # A limit that has passed by the first evaluation: the run stops there, checkpointed even
-    # though --checkpoint-every would skip evaluation 1.
-    stopped = run(tmp_path, "timed", "--time-limit", "1e-6", "--checkpoint-every", "5")
-    assert stopped["stopped_at"] == 1
-    assert sorted(os.listdir(tmp_path / "timed" / "checkpoints")) == ["1"]
-    main(["--resume", "--run-dir", str(tmp_path / "timed"), "--checkpoint-every", "3"])
-    # Evaluation 2 is not checkpointed, evaluation 3 (a multiple of 3, and the last) is.
-    assert sorted(os.listdir(tmp_path / "timed" / "checkpoints")) == ["1", "3"]
-    a, b = rows(path), rows(tmp_path / "timed")
-    assert [(x["chunk"], x["seed"]) for x in a] == [(x["chunk"], x["seed"]) for x in b]
-    for x, y in zip(a, b, strict=True):
-        for key in ("critic_loss", "actor_loss", "eval_return", "alpha"):
             assert x[key] == pytest.approx(y[key], rel=1e-5, abs=1e-7), key
 
 
