@@ -18,7 +18,6 @@ on a CPU).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import datetime
 import json
 import os
@@ -30,7 +29,6 @@ import numpy as np
 
 from roca_jax.checkpoint import Checkpointer
 from roca_jax.pretrain import Pretrainer, evaluate, load_params, load_val_frames
-from roca_jax.slate_data import FrameData
 
 FILES = ("config.json", "summary.json", "metrics.jsonl", "curves.png")
 DTYPES = ("float16", "float32")
@@ -64,19 +62,6 @@ def export(run_dir: str, dest: str, dtype: str = "float16", overwrite: bool = Fa
     return config, params
 
 
-def first_environments(data: FrameData, frames: int) -> FrameData:
-    """About ``frames`` held-out frames: every time step of the first collection
-    environments. The frames are stored time-major (frame ``i + num_envs`` is frame ``i``'s
-    successor), so the first frames alone would be the episodes' starts, without pairs."""
-    per_env = -(-len(data) // data.num_envs)
-    envs = min(data.num_envs, -(-frames // per_env))
-    keep = np.flatnonzero(np.arange(len(data)) % data.num_envs < envs)
-    return dataclasses.replace(
-        data, frames=data.frames[keep], episode_start=data.episode_start[keep],
-        masks=None if data.masks is None else data.masks[keep],
-        meta={**data.meta, "num_envs": envs})
-
-
 def folder_bytes(path: str) -> int:
     return sum(os.path.getsize(os.path.join(d, f)) for d, _, files in os.walk(path)
                for f in files)
@@ -107,7 +92,7 @@ def main(argv=None) -> dict:
     if not args.no_evaluate:
         data = load_val_frames(config, args.data_root)
         if args.eval_frames is not None and args.eval_frames < len(data):
-            data = first_environments(data, args.eval_frames)
+            data = data.first_environments(args.eval_frames)
         result["eval_frames"] = len(data)
         trainer = Pretrainer(config)
         result["device"] = jax.devices()[0].device_kind

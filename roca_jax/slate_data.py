@@ -67,6 +67,18 @@ class FrameData:
         idx = np.arange(max(0, n - e))
         return idx[~self.episode_start[idx + e]]
 
+    def first_environments(self, frames: int) -> FrameData:
+        """About ``frames`` frames: every time step of the first environments. The frames
+        are stored time-major, so the first frames alone would be the episodes' starts,
+        without :meth:`consecutive_pairs`."""
+        per_env = -(-len(self) // self.num_envs)
+        envs = min(self.num_envs, -(-frames // per_env))
+        keep = np.flatnonzero(np.arange(len(self)) % self.num_envs < envs)
+        return dataclasses.replace(
+            self, frames=self.frames[keep], episode_start=self.episode_start[keep],
+            masks=None if self.masks is None else self.masks[keep],
+            meta={**self.meta, "num_envs": envs})
+
 
 def has_masks(env) -> bool:
     return callable(getattr(env, "object_id_mask", None))
