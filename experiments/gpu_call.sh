@@ -10,7 +10,8 @@
 #   SBENCH=1  bench_slate: matmul precision default/bfloat16, conv_dtype=bfloat16, four
 #             members by lax.map, and without the determinism flag
 #   PROFILE=1 issue 6: where the pixel loop's time goes (experiments.profile_loop, Navigation5x5,
-#             paper preset, 3 seeds, bf16; with and without the determinism flag)
+#             paper preset, 3 seeds, bf16; with and without the determinism flag; PROFILE_ND=0
+#             skips the run without it)
 #   NAVPIX=1  issue 6: ROCA from pixels on Navigation5x5, paper preset, 3 vmapped seeds, bf16
 #             matmuls and replay, NAVPIX_STEPS (default 400k; buffer as large) per seed, checkpointed every 10 evaluations and at the time limit
 #             (resumes on a warm machine); metrics, config and log come back
@@ -87,7 +88,7 @@ if [ "${SBENCH:-1}" = 1 ] && [ $(left) -gt 200 ]; then
   timeout 85 python3 -m experiments.bench_slate --batch-sizes 32 --calls 5 --nondeterministic --out $OUT/bench_slate_nondet.json 2>&1 | tail -3
 fi
 if [ "${PROFILE:-1}" = 1 ] && [ $(left) -gt 200 ]; then
-  for nd in "" "--nondeterministic"; do
+  for nd in "" $( [ "${PROFILE_ND:-1}" = 1 ] && echo --nondeterministic ); do
     st "profile_loop Navigation5x5 pixels paper 3 seeds $nd"
     timeout 150 python3 -m experiments.profile_loop --seeds 3 --set compute_dtype=bfloat16 --set replay_dtype=bfloat16 --set buffer_size=100000 $nd --out $OUT/profile_loop${nd:+_nondet}.json 2>&1 | tail -9 | tee -a $OUT/profile_loop.txt
   done
