@@ -80,7 +80,7 @@ from roca_jax import encoders as enc_lib
 from roca_jax import mlp_models, sparse
 from roca_jax import slate as slate_lib
 from roca_jax.config import TrainConfig
-from roca_jax.evaluation import run_encoded_episodes, run_episodes, unseen_distractor_colors
+from roca_jax.evaluation import run_encoded_episodes, unseen_distractor_colors
 from roca_jax.losses import (
     Models,
     Transition,
@@ -330,8 +330,9 @@ class Trainer:
     def act(self, actor_params, slots, key, greedy=False):
         """Actions for slots ``[..., K, D]``: ``[...]`` int32 (discrete) or ``[..., A]``
         float32 in [-1, 1] (continuous). ``greedy``: the most probable action, or
-        ``tanh(mean)``. ``actor_params``: :meth:`policy_params`; for the raw-pixel ALGOs
-        ``slots`` are frames, encoded first."""
+        ``tanh(mean)``; a bool, or a bool array of the batch shape ``[...]`` choosing per row
+        (for one batch of greedy and sampled episodes). ``actor_params``:
+        :meth:`policy_params`; for the raw-pixel ALGOs ``slots`` are frames, encoded first."""
         if self.raw_pixels:
             slots = self.encode_pixels(actor_params, slots)
             actor_params = actor_params["actor"]
@@ -339,13 +340,17 @@ class Trainer:
             actor_params = actor_params["actor"]
         if self.models.discrete:
             logits = self.models.actor.apply(actor_params, slots)
-            if greedy:
-                return jnp.argmax(logits, axis=-1)
-            return jax.random.categorical(key, logits)
-        mean, log_std = self.models.actor.apply(actor_params, slots)
-        if greedy:
-            return deterministic_action(mean)
-        return sample_tanh_gaussian(mean, log_std, key)[0]
+            best = lambda: jnp.argmax(logits, axis=-1)  # noqa: E731
+            drawn = lambda: jax.random.categorical(key, logits)  # noqa: E731
+        else:
+            mean, log_std = self.models.actor.apply(actor_params, slots)
+            best = lambda: deterministic_action(mean)  # noqa: E731
+            drawn = lambda: sample_tanh_gaussian(mean, log_std, key)[0]  # noqa: E731
+        if isinstance(greedy, bool):
+            return best() if greedy else drawn()
+        a, b = best(), drawn()
+        rows = jnp.asarray(greedy, bool)
+        return jnp.where(rows.reshape(rows.shape + (1,) * (a.ndim - rows.ndim)), a, b)
 
     def target_entropy(self, config):
         """``target_entropy_coef x log|A|`` (discrete) or ``target_entropy`` (continuous)."""
@@ -605,10 +610,11 @@ class Trainer:
         return self.prefill(*self.start(key, config))
 
     # ----------------------------------------------------------- training
-    def episodes(self, actor_params, key, num_episodes: int, greedy: bool, env_params=None):
+    def episodes(self, actor_params, key, num_episodes: int, greedy, env_params=None):
         """``num_episodes`` parallel episodes of the policy (per-episode ``return``,
         ``length``, ``success``), observed as in training: ground-truth vectors, or SLATE
-        slots pre-initialised step to step from fresh slots at the start."""
+        slots pre-initialised step to step from fresh slots at the start. ``greedy``: a bool
+        for all episodes, or a bool array ``[num_episodes]`` per episode (see :meth:`act`)."""
         env_params = self.env_params if env_params is None else env_params
         steps = int(self.env_params.max_steps)
         if self.raw_pixels:
@@ -622,12 +628,17 @@ class Trainer:
             return run_encoded_episodes(self.env, env_params, frames, act_frames, key,
                                         num_episodes, steps)
         if not self.pixels:
-            def act(k, obs, state):
-                del obs
-                z = self.env.object_features(state, env_params)
+            features = jax.vmap(self.env.object_features, in_axes=(0, None))
+
+            def vectors(k, obs, state, prev):
+                del k, obs, prev
+                return features(state, env_params)
+
+            def act_vectors(k, z):
                 return self.act(actor_params, z, k, greedy=greedy)
 
-            return run_episodes(self.env, env_params, act, key, num_episodes, steps)
+            return run_encoded_episodes(self.env, env_params, vectors, act_vectors, key,
+                                        num_episodes, steps)
 
         slate = actor_params["slate"] if self.slate_online else None
 
@@ -648,17 +659,19 @@ class Trainer:
         deterministic task can repeat a blocked move for a whole episode, which the sampled
         one escapes. Object Reaching also plays ``unseen_eval_episodes`` greedy episodes with
         distractor colours never seen in training (``eval_success_unseen``). ``eval_steps``:
-        the sequential steps the greedy and the sampled episodes took together (each batch
-        stops when its longest episode ends)."""
-        k_greedy, k_sampled, k_unseen = jax.random.split(key, 3)
+        the sequential steps the greedy and the sampled episodes took: they play side by side
+        in one batch of ``2 x eval_episodes`` environments (one encoder call per step for
+        both), which stops when its longest episode ends."""
+        k_both, k_unseen = jax.random.split(key)
         n = self.config.eval_episodes
-        out = self.episodes(actor_params, k_greedy, n, True)
-        sampled = self.episodes(actor_params, k_sampled, n, False)
+        both = self.episodes(actor_params, k_both, 2 * n, jnp.arange(2 * n) < n)
+        out = jax.tree.map(lambda x: x[:n], {k: both[k] for k in ("return", "success")})
+        sampled = jax.tree.map(lambda x: x[n:], {k: both[k] for k in ("return", "success")})
         metrics = {"eval_return": out["return"].mean(), "eval_return_std": out["return"].std(),
                    "eval_success": out["success"].mean(),
                    "eval_return_sampled": sampled["return"].mean(),
                    "eval_success_sampled": sampled["success"].mean(),
-                   "eval_steps": out["steps"] + sampled["steps"]}
+                   "eval_steps": both["steps"]}
         unseen = unseen_distractor_colors(self.env_params)
         if unseen is not None and self.config.unseen_eval_episodes > 0:
             params = self.env_params.replace(distractor_colors=unseen)

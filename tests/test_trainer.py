@@ -165,27 +165,34 @@ def test_config_json_round_trip():
 
 def test_evaluation_reports_the_greedy_and_the_sampled_policy(trainer):
     """With an all-zero actor every logit is 0: greedy evaluation always plays action 0, the
-    sampled one draws uniformly; each must equal that policy run on its own key."""
-    from roca_jax.evaluation import run_episodes
+    sampled one draws uniformly. Both play side by side in one batch of 2n episodes, greedy
+    first: each half must equal that policy run in such a batch on the evaluation's key."""
+    from roca_jax.evaluation import run_encoded_episodes
 
     ts = jax.jit(trainer.init_train_state)(jax.random.key(0), trainer.config)
     actor = jax.tree.map(jnp.zeros_like, ts.actor)
     key = jax.random.key(7)
     out = jax.jit(trainer.evaluate)(actor, key)
-    k_greedy, k_sampled = jax.random.split(key)
+    k_both, _ = jax.random.split(key)
     env, params, n = trainer.env, trainer.env_params, trainer.config.eval_episodes
+    first_half = jnp.arange(2 * n) < n
 
-    def always_zero(k, obs, state):
-        return jnp.zeros((), jnp.int32)
+    def observe(k, obs, state, prev):
+        return obs
 
-    def uniform(k, obs, state):
-        return jax.random.categorical(k, jnp.zeros(trainer.models.action_size))
+    def zero_then_uniform(k, obs):
+        drawn = jax.random.categorical(k, jnp.zeros((2 * n, trainer.models.action_size)))
+        return jnp.where(first_half, 0, drawn)
 
-    greedy = run_episodes(env, params, always_zero, k_greedy, n, int(params.max_steps))
-    sampled = run_episodes(env, params, uniform, k_sampled, n, int(params.max_steps))
-    np.testing.assert_allclose(out["eval_return"], greedy["return"].mean(), atol=1e-6)
-    np.testing.assert_allclose(out["eval_return_sampled"], sampled["return"].mean(), atol=1e-6)
-    np.testing.assert_allclose(out["eval_success_sampled"], sampled["success"].mean())
+    want = run_encoded_episodes(env, params, observe, zero_then_uniform, k_both, 2 * n,
+                                int(params.max_steps))
+    np.testing.assert_allclose(out["eval_return"], want["return"][:n].mean(), atol=1e-6)
+    np.testing.assert_allclose(out["eval_return_std"], want["return"][:n].std(), atol=1e-6)
+    np.testing.assert_allclose(out["eval_return_sampled"], want["return"][n:].mean(), atol=1e-6)
+    np.testing.assert_allclose(out["eval_success_sampled"], want["success"][n:].mean())
+    assert int(out["eval_steps"]) == int(want["steps"])
+    # the two halves are different policies: action 0 alone never matches uniform play here
+    assert not np.allclose(want["return"][:n], want["return"][n:])
 
 
 def _scan_episodes(env, params, policy, key, n, max_steps):
