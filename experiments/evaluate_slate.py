@@ -2,23 +2,30 @@
 
     python -m experiments.evaluate_slate [--run-dirs D ...] [--task navigation5x5]
         [--preset paper|quick] [--data-root data/slate] [--out results.json]
+        [--set FIELD=VALUE ...]
 
 For each run folder (default: the task's checkpoint of ``--preset``, found by name), runs
 :func:`roca_jax.pretrain.evaluate` on the run's held-out frames (collected first if absent)
 and prints every metric: FG-ARI, ``ocrl_ari`` (the OCRL code's logged ``ari``,
 :func:`roca_jax.fg_ari.ocrl_ari`, which for attention below 1.0 scores only the
 foreground/background split), object purity, objects sharing a slot, slot stability.
+``--set`` changes how the stored parameters are evaluated (one of :data:`EVAL_FIELDS`), e.g.
+``--set conv_dtype=bfloat16`` for the encoder's convolutions in bfloat16 as
+``--set slate_conv_dtype=bfloat16`` runs them in training, or ``--set val_frames=512`` for
+fewer held-out frames (a smaller set of its own, collected when absent).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime
 import os
 
 import jax
 
 from experiments.common import write_result
+from roca_jax.cli import parse_overrides
 from roca_jax.pretrain import (
     Pretrainer,
     evaluate,
@@ -27,12 +34,23 @@ from roca_jax.pretrain import (
     load_val_frames,
 )
 
+#: The SlateConfig fields ``--set`` may change: how the parameters are run and on which
+#: frames, not what they are.
+EVAL_FIELDS = ("conv_dtype", "preinit_iterations", "val_frames", "eval_batch")
 
-def evaluate_run(run_dir: str, data_root: str) -> dict:
+
+def evaluate_run(run_dir: str, data_root: str, overrides: dict | None = None) -> dict:
+    overrides = dict(overrides or {})
+    bad = sorted(set(overrides) - set(EVAL_FIELDS))
+    if bad:
+        raise ValueError(f"--set {', '.join(bad)}: evaluation may change only "
+                         f"{', '.join(EVAL_FIELDS)}")
     config, params = load_params(run_dir)
+    config = dataclasses.replace(config, **overrides).validate()
     data = load_val_frames(config, data_root)
     metrics = evaluate(Pretrainer(config), params, data, 10**9)  # past the temperature schedule
-    return {"run_dir": run_dir, "task": config.task, "val_frames": len(data), **metrics}
+    return {"run_dir": run_dir, "task": config.task, "val_frames": len(data),
+            "overrides": overrides, **metrics}
 
 
 def main(argv=None) -> dict:
@@ -45,10 +63,16 @@ def main(argv=None) -> dict:
                         "paper's)")
     parser.add_argument("--data-root", default=os.path.join("data", "slate"))
     parser.add_argument("--out", default=None)
+    parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                        help=f"evaluate with a changed field, one of {', '.join(EVAL_FIELDS)}")
     args = parser.parse_args(argv)
+    overrides = parse_overrides(args.set, parser.error)
     rows = []
     for run_dir in args.run_dirs or [find_checkpoint(args.task, args.preset)]:
-        row = evaluate_run(run_dir, args.data_root)
+        try:
+            row = evaluate_run(run_dir, args.data_root, overrides)
+        except ValueError as e:  # a bad --set, named
+            parser.error(str(e))
         rows.append(row)
         print(f"{run_dir}: FG-ARI {row['fg_ari']:.4f}, the OCRL code's ari "
               f"{row['ocrl_ari']:.4f}, object purity {row['object_purity']:.3f}, sharing a "

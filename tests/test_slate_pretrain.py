@@ -294,6 +294,26 @@ def test_evaluate_slate_reports_the_run_s_own_held_out_metrics(runs, tmp_path):
     assert json.load(open(tmp_path / "e.json"))["rows"][0]["ocrl_ari"] == row["ocrl_ari"]
 
 
+def test_evaluate_slate_set_changes_how_the_parameters_run(runs, tmp_path, capsys):
+    """``--set conv_dtype=bfloat16`` runs the same parameters with bfloat16 convolutions: the
+    reconstruction error moves a little, not much; a field that would change the model is
+    refused by name before anything loads."""
+    from experiments.evaluate_slate import main as evaluate_slate
+
+    tmp = runs[0]
+    args = ["--run-dirs", str(tmp / "full"), "--data-root", str(tmp / "data")]
+    (f32,) = evaluate_slate(args)["rows"]
+    (bf16,) = evaluate_slate(args + ["--set", "conv_dtype=bfloat16"])["rows"]
+    assert bf16["overrides"] == {"conv_dtype": "bfloat16"} and f32["overrides"] == {}
+    assert bf16["dvae_mse"] != f32["dvae_mse"]
+    assert bf16["dvae_mse"] == pytest.approx(f32["dvae_mse"], rel=0.05)
+    assert bf16["val_frames"] == f32["val_frames"]
+    with pytest.raises(SystemExit):
+        evaluate_slate(args + ["--set", "num_slots=3"])
+    assert ("--set num_slots: evaluation may change only conv_dtype, preinit_iterations, "
+            "val_frames, eval_batch") in capsys.readouterr().err
+
+
 def test_export_writes_float16_parameters_that_load_as_float32(runs, tmp_path, capsys):
     from experiments.export_slate import main as export_slate
 
