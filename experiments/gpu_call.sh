@@ -94,12 +94,13 @@ if [ "${PROFILE:-1}" = 1 ] && [ $(left) -gt 200 ]; then
   done
 fi
 # pixel_run NAME TASK STEPS: ROCA from pixels, paper preset, 3 vmapped seeds, bf16 matmuls
-# and replay, STEPS per seed (buffer as large), in ../NAME, resumed when it has checkpoints
+# and replay, STEPS per seed (buffer as large), in ../NAME, resumed when it has checkpoints;
+# PIXEL_SET adds options, e.g. PIXEL_SET="--set slate_conv_dtype=bfloat16"
 pixel_run() {
   local R=../$1 TL=$(( $(left) - 60 )) RES=""
   if [ -d $R/checkpoints ]; then RES="--resume"; else rm -rf $R; fi
   st "$2 from pixels, 3 seeds $RES, time-limit $TL"
-  timeout $(( $(left) - 15 )) python3 -m roca_jax.train --task $2 --preset paper --seeds 3 $RES --steps $3 --set buffer_size=$3 --set compute_dtype=bfloat16 --set replay_dtype=bfloat16 --run-dir $R --time-limit $TL --checkpoint-every 10 2>&1 | tee $OUT/$1_$(date +%H%M).txt | grep -v "^\s*$" | tail -20
+  timeout $(( $(left) - 15 )) python3 -m roca_jax.train --task $2 --preset paper --seeds 3 $RES --steps $3 --set buffer_size=$3 --set compute_dtype=bfloat16 --set replay_dtype=bfloat16 ${PIXEL_SET:-} --run-dir $R --time-limit $TL --checkpoint-every 10 2>&1 | tee $OUT/$1_$(date +%H%M).txt | grep -v "^\s*$" | tail -20
   mkdir -p $OUT/$1; ls -la $R | tee $OUT/$1/ls.txt
   for f in metrics.jsonl config.json eval_curve.png; do [ -f $R/$f ] && cp $R/$f $OUT/$1/; done
 }
