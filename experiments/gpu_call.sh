@@ -90,7 +90,7 @@ fi
 if [ "${PROFILE:-1}" = 1 ] && [ $(left) -gt 200 ]; then
   for nd in "" $( [ "${PROFILE_ND:-1}" = 1 ] && echo --nondeterministic ); do
     st "profile_loop Navigation5x5 pixels paper 3 seeds $nd"
-    timeout 150 python3 -m experiments.profile_loop --seeds 3 --set compute_dtype=bfloat16 --set replay_dtype=bfloat16 --set buffer_size=100000 $nd --out $OUT/profile_loop${nd:+_nondet}.json 2>&1 | tail -9 | tee -a $OUT/profile_loop.txt
+    timeout ${PROFILE_TIMEOUT:-200} python3 -m experiments.profile_loop --seeds 3 --set compute_dtype=bfloat16 --set replay_dtype=bfloat16 --set buffer_size=100000 $nd --out $OUT/profile_loop${nd:+_nondet}.json 2>&1 | tail -9 | tee -a $OUT/profile_loop.txt
   done
 fi
 # pixel_run NAME TASK STEPS: ROCA from pixels, paper preset, 3 vmapped seeds, bf16 matmuls
