@@ -9,9 +9,9 @@
 #             machine)
 #   SBENCH=1  bench_slate: matmul precision default/bfloat16, conv_dtype=bfloat16, four
 #             members by lax.map, and without the determinism flag
-#   PROFILE=1 issue 6: where the pixel loop's time goes (experiments.profile_loop, Navigation5x5,
-#             paper preset, 3 seeds, bf16; with and without the determinism flag; PROFILE_ND=0
-#             skips the run without it)
+#   PROFILE=1 issue 6, after the pixel runs, in the time they leave: where the pixel loop's
+#             time goes (experiments.profile_loop, Navigation5x5, paper preset, 3 seeds, bf16;
+#             with and without the determinism flag; PROFILE_ND=0 skips the run without it)
 #   NAVPIX=1  issue 6: ROCA from pixels on Navigation5x5, paper preset, 3 vmapped seeds, bf16
 #             matmuls and replay, NAVPIX_STEPS (default 400k; buffer as large) per seed, checkpointed every 10 evaluations and at the time limit
 #             (resumes on a warm machine); metrics, config and log come back
@@ -87,12 +87,6 @@ if [ "${SBENCH:-1}" = 1 ] && [ $(left) -gt 200 ]; then
   st "bench_slate nondeterministic"
   timeout 85 python3 -m experiments.bench_slate --batch-sizes 32 --calls 5 --nondeterministic --out $OUT/bench_slate_nondet.json 2>&1 | tail -3
 fi
-if [ "${PROFILE:-1}" = 1 ] && [ $(left) -gt 200 ]; then
-  for nd in "" $( [ "${PROFILE_ND:-1}" = 1 ] && echo --nondeterministic ); do
-    st "profile_loop Navigation5x5 pixels paper 3 seeds $nd"
-    timeout ${PROFILE_TIMEOUT:-200} python3 -m experiments.profile_loop --seeds 3 --set compute_dtype=bfloat16 --set replay_dtype=bfloat16 --set buffer_size=100000 $nd --out $OUT/profile_loop${nd:+_nondet}.json 2>&1 | tail -9 | tee -a $OUT/profile_loop.txt
-  done
-fi
 # pixel_run NAME TASK STEPS: ROCA from pixels, paper preset, 3 vmapped seeds, bf16 matmuls
 # and replay, STEPS per seed (buffer as large), in ../NAME, resumed when it has checkpoints;
 # PIXEL_SET adds options, e.g. PIXEL_SET="--set slate_conv_dtype=bfloat16"
@@ -109,6 +103,12 @@ if [ "${NAVPIX:-1}" = 1 ] && [ $(left) -gt 300 ]; then
 fi
 if [ "${ORPIX:-0}" = 1 ] && [ $(left) -gt 300 ]; then
   pixel_run or_pixels object_reaching ${ORPIX_STEPS:-1000000}
+fi
+if [ "${PROFILE:-1}" = 1 ] && [ $(left) -gt 200 ]; then
+  for nd in "" $( [ "${PROFILE_ND:-1}" = 1 ] && echo --nondeterministic ); do
+    st "profile_loop Navigation5x5 pixels paper 3 seeds $nd"
+    timeout ${PROFILE_TIMEOUT:-200} python3 -m experiments.profile_loop --seeds 3 --set compute_dtype=bfloat16 --set replay_dtype=bfloat16 --set buffer_size=100000 $nd --out $OUT/profile_loop${nd:+_nondet}.json 2>&1 | tail -9 | tee -a $OUT/profile_loop.txt
+  done
 fi
 if [ "${LBENCH:-0}" = 1 ] && [ $(left) -gt 150 ]; then
   st "whole loop from pixels, 1 and 8 seeds"

@@ -19,8 +19,10 @@ one call's dispatch does not count):
 - ``train_step``: act, environment step and the updates, as the loop runs them;
 - ``evaluate``: one evaluation (greedy and sampled episodes, encoded step by step), once.
 
-It prints milliseconds per call and the share of an evaluation interval (``iters_per_eval``
-training steps and one evaluation) each takes, and writes them as JSON. With ``--obs state``
+It prints milliseconds per call, XLA's count of each call's floating-point operations (GFLOP,
+and what that makes per second: how far a piece is from the card's arithmetic limit), and the
+share of an evaluation interval (``iters_per_eval`` training steps and one evaluation) each
+takes, and writes them as JSON. With ``--obs state``
 (object vectors) there is no ``encode``.
 """
 
@@ -127,18 +129,31 @@ def profile(trainer, seeds: int, iters: int, repeats: int) -> dict[str, float]:
         pieces["encode_bf16conv"] = (encode_bf16, (slots, frames))
     pieces.update(env_step=(env_step, runner), update=(update, (runner.train, runner.buffer)),
                   train_step=(train_step, runner))
-    out = {}
+    out, gflop = {}, {}
     for name, (fn, carry) in pieces.items():
+        gflop[name] = call_gflop(jax.vmap(fn), carry, keys, configs)
         f = scanned(fn, iters)
         seconds = time_chained(lambda x, f=f: f(x, keys, configs), carry, repeats)
         out[name] = 1e3 * seconds / iters
-        print(f"  {name:10s} {out[name]:9.3f} ms per call", flush=True)
-    evaluate = jax.jit(jax.vmap(lambda r, k: trainer.evaluate(
-        trainer.policy_params(r.train), k)))
-    seconds = time_call(lambda r: evaluate(r, keys), runner, repeats=repeats)[1]
+        print(f"  {name:15s} {out[name]:9.3f} ms per call, {gflop[name]:8.1f} GFLOP "
+              f"({gflop[name] / out[name]:6.2f} TFLOP/s)", flush=True)
+    evaluate = jax.vmap(lambda r, k: trainer.evaluate(trainer.policy_params(r.train), k))
+    gflop["evaluate"] = call_gflop(evaluate, runner, keys)
+    seconds = time_call(lambda r: jax.jit(evaluate)(r, keys), runner, repeats=repeats)[1]
     out["evaluate"] = 1e3 * seconds
-    print(f"  {'evaluate':10s} {out['evaluate']:9.3f} ms per call", flush=True)
-    return out
+    print(f"  {'evaluate':15s} {out['evaluate']:9.3f} ms per call, {gflop['evaluate']:8.1f} "
+          f"GFLOP in a loop step", flush=True)
+    return out, gflop
+
+
+def call_gflop(fn, *args) -> float:
+    """XLA's count of the floating-point operations of one call of ``fn`` (from the lowered
+    program, before optimisation, nothing compiled), in GFLOP. A loop's body counts once:
+    for ``env_step`` one chunk of the reset rows' encoding (``reset_encode_rows``), for
+    ``evaluate`` one step of its episodes."""
+    cost = jax.jit(fn).lower(*args).cost_analysis()
+    cost = cost[0] if isinstance(cost, list) else cost
+    return float((cost or {}).get("flops", float("nan"))) / 1e9
 
 
 def main(argv=None) -> dict:
@@ -169,7 +184,7 @@ def main(argv=None) -> dict:
     print(f"{c.task} ({args.obs}), {args.preset} preset, {args.seeds} seed(s), {c.num_envs} "
           f"envs, batch {c.batch_size}, {c.updates_per_step} update(s) per step, on {kind}, "
           f"jax {jax.__version__}")
-    ms = profile(trainer, args.seeds, args.iters, args.repeats)
+    ms, gflop = profile(trainer, args.seeds, args.iters, args.repeats)
     interval = c.iters_per_eval * ms["train_step"] + ms["evaluate"]
     shares = {"train_steps": c.iters_per_eval * ms["train_step"] / interval,
               "evaluate": ms["evaluate"] / interval}
@@ -182,7 +197,7 @@ def main(argv=None) -> dict:
               "command": "python -m experiments.profile_loop " + " ".join(
                   sys.argv[1:] if argv is None else argv),
               "task": c.task, "obs": args.obs, "preset": args.preset, "seeds": args.seeds,
-              "overrides": overrides, "ms_per_call": ms,
+              "overrides": overrides, "ms_per_call": ms, "gflop_per_call": gflop,
               "iters_per_eval": c.iters_per_eval, "interval_s": interval / 1e3,
               "shares": shares, "env_steps_per_s": steps_per_s}
     return write_result(result, args.out)
