@@ -222,6 +222,21 @@ def test_one_compiled_train_step_on_pixels_continuous(reaching):
     assert int(after.train.updates) == 3
 
 
+def test_per_row_greedy_actions_mix_the_mean_and_the_sample(reaching):
+    """Evaluation plays greedy and sampled episodes in one batch: a per-row ``greedy`` gives
+    ``tanh(mean)`` in its rows and, in the others, what sampling with the same key gives."""
+    trainer, after, _ = reaching
+    slots = after.buffer.data.obs[:4].astype(jnp.float32)
+    actor, key = after.train.actor, jax.random.key(3)
+    mixed = trainer.act(actor, slots, key, greedy=jnp.array([True, False, True, False]))
+    best = trainer.act(actor, slots, key, greedy=True)
+    drawn = trainer.act(actor, slots, key, greedy=False)
+    assert mixed.shape == (4, 3)
+    np.testing.assert_array_equal(mixed[::2], best[::2])
+    np.testing.assert_array_equal(mixed[1::2], drawn[1::2])
+    assert not np.allclose(best[1::2], drawn[1::2])
+
+
 def test_unseen_distractor_colours_are_the_other_schemes_distractors():
     from envs.object_reaching import BGYR, ObjectReachingParams
 
