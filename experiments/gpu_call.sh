@@ -87,16 +87,19 @@ if [ "${SBENCH:-1}" = 1 ] && [ $(left) -gt 200 ]; then
   st "bench_slate nondeterministic"
   timeout 85 python3 -m experiments.bench_slate --batch-sizes 32 --calls 5 --nondeterministic --out $OUT/bench_slate_nondet.json 2>&1 | tail -3
 fi
-# pixel_run NAME TASK STEPS: ROCA from pixels, paper preset, 3 vmapped seeds, bf16 matmuls
-# and replay, STEPS per seed (buffer as large), in ../NAME, resumed when it has checkpoints;
-# PIXEL_SET adds options, e.g. PIXEL_SET="--set slate_conv_dtype=bfloat16"
+# pixel_run NAME TASK STEPS: ROCA from pixels, paper preset, PIX_SEEDS (default 3) vmapped
+# seeds, bf16 matmuls and replay, STEPS per seed (buffer as large), in ../NAME, resumed when it
+# has checkpoints; PIX_SEED=S starts at seed S, in ../NAME_sS (one-seed runs merge into one
+# curve with experiments/merge_seed_runs.py); PIXEL_SET adds options, e.g.
+# PIXEL_SET="--set slate_conv_dtype=bfloat16"
 pixel_run() {
-  local R=../$1 TL=$(( $(left) - 60 )) RES=""
+  local N=$1${PIX_SEED:+_s$PIX_SEED}
+  local R=../$N TL=$(( $(left) - 60 )) RES="" SEEDS="--seeds ${PIX_SEEDS:-3} ${PIX_SEED:+--seed $PIX_SEED}"
   if [ -d $R/checkpoints ]; then RES="--resume"; else rm -rf $R; fi
-  st "$2 from pixels, 3 seeds $RES, time-limit $TL"
-  timeout $(( $(left) - 15 )) python3 -m roca_jax.train --task $2 --preset paper --seeds 3 $RES --steps $3 --set buffer_size=$3 --set compute_dtype=bfloat16 --set replay_dtype=bfloat16 ${PIXEL_SET:-} --run-dir $R --time-limit $TL --checkpoint-every 10 2>&1 | tee $OUT/$1_$(date +%H%M).txt | grep -v "^\s*$" | tail -20
-  mkdir -p $OUT/$1; ls -la $R | tee $OUT/$1/ls.txt
-  for f in metrics.jsonl config.json eval_curve.png; do [ -f $R/$f ] && cp $R/$f $OUT/$1/; done
+  st "$2 from pixels, $SEEDS $RES, time-limit $TL"
+  timeout $(( $(left) - 15 )) python3 -m roca_jax.train --task $2 --preset paper $SEEDS $RES --steps $3 --set buffer_size=$3 --set compute_dtype=bfloat16 --set replay_dtype=bfloat16 ${PIXEL_SET:-} --run-dir $R --time-limit $TL --checkpoint-every 10 2>&1 | tee $OUT/${N}_$(date +%H%M).txt | grep -v "^\s*$" | tail -20
+  mkdir -p $OUT/$N; ls -la $R | tee $OUT/$N/ls.txt
+  for f in metrics.jsonl config.json eval_curve.png; do [ -f $R/$f ] && cp $R/$f $OUT/$N/; done
 }
 if [ "${NAVPIX:-1}" = 1 ] && [ $(left) -gt 300 ]; then
   pixel_run nav_pixels navigation5x5 ${NAVPIX_STEPS:-400000}

@@ -1,0 +1,100 @@
+"""Merge training runs that differ only in their seed into one run folder, for the paper's
+mean +- std over seeds from runs made one seed at a time:
+
+    python -m experiments.merge_seed_runs RUN_DIR [RUN_DIR ...] --out DIR [--baseline R]
+
+From pixels a vmapped seed costs about as much as a run of its own (the frozen encoder fills
+the card: NOTES "Whole loop from pixels", 838 environment steps/s for 1 seed, 936 for 8), so
+a run of 3 seeds can be made as 3 runs of 1 (``python -m roca_jax.train ... --seeds 1 --seed
+S``), each short enough for one call of the lent machine, and merged here; the result reads
+like a vmapped run's folder (``compare_runs`` takes it).
+
+Each ``RUN_DIR`` is a ``roca_jax.train`` folder (finished, or stopped with checkpoints). Their
+configs must be equal, and their seeds distinct; every run's rows are kept up to the last
+evaluation that all of them reached. Writes ``DIR/config.json`` (the common config, ``seeds``
+the count, ``seed_list``, ``merged_from``, the ``devices`` they ran on), ``DIR/metrics.jsonl``
+and ``DIR/eval_curve.png`` (``--baseline``: a return to draw as the uniform random policy's).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+from experiments.compare_runs import load_run
+from roca_jax.run_log import plot_curve
+
+
+def merge(run_dirs: list[str]) -> tuple[dict, list[dict]]:
+    """``(config.json of the merged run, its metrics rows)``; ``ValueError`` naming what stops
+    the runs from being one experiment."""
+    if len(run_dirs) < 2:
+        raise ValueError(f"merging needs at least two run folders, got {len(run_dirs)}")
+    loaded = [load_run(d) for d in run_dirs]
+    first_dir, (first, _) = run_dirs[0], loaded[0]
+    seeds: list[int] = []
+    for run_dir, (saved, rows) in zip(run_dirs, loaded, strict=True):
+        if saved.get("sweep"):
+            raise ValueError(f"{run_dir} is a sweep ({sorted(saved['sweep'])}); merge runs "
+                             f"of one configuration")
+        differ = sorted(k for k in set(saved["config"]) | set(first["config"])
+                        if saved["config"].get(k) != first["config"].get(k))
+        if differ:
+            pairs = ", ".join(f"{k}: {first['config'].get(k)!r} in {first_dir}, "
+                              f"{saved['config'].get(k)!r} in {run_dir}" for k in differ)
+            raise ValueError(f"the runs' configs differ ({pairs})")
+        if os.path.basename(str(saved.get("slate_run_dir"))) != os.path.basename(
+                str(first.get("slate_run_dir"))):
+            raise ValueError(f"{run_dir} encodes with {saved.get('slate_run_dir')}, {first_dir} "
+                             f"with {first.get('slate_run_dir')}")
+        run_seeds = sorted({int(r["seed"]) for r in rows})
+        repeated = sorted(set(run_seeds) & set(seeds))
+        if repeated:
+            raise ValueError(f"seed(s) {repeated} of {run_dir} are also in an earlier run")
+        seeds += run_seeds
+    common = set.intersection(*({r["env_steps"] for r in rows} for _, rows in loaded))
+    if not common:
+        raise ValueError("the runs share no evaluation step")
+    last = max(common)
+    merged_rows = [r for _, rows in loaded for r in rows if r["env_steps"] <= last]
+    config = {"config": first["config"], "seeds": len(seeds), "first_seed": min(seeds),
+              "seed_list": sorted(seeds), "sweep": {},
+              "slate_run_dir": first.get("slate_run_dir"),
+              "merged_from": [os.path.abspath(d) for d in run_dirs],
+              "devices": [saved.get("device") for saved, _ in loaded],
+              "deterministic_gpu": [saved.get("deterministic_gpu") for saved, _ in loaded]}
+    return config, merged_rows
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("run_dirs", nargs="+")
+    parser.add_argument("--out", required=True, help="the merged run folder to write")
+    parser.add_argument("--baseline", type=float, default=None,
+                        help="the uniform random policy's return, drawn on the curve")
+    args = parser.parse_args(argv)
+    if os.path.abspath(args.out) in {os.path.abspath(d) for d in args.run_dirs}:
+        parser.error(f"--out {args.out} is one of the runs to merge")
+    try:
+        config, rows = merge(args.run_dirs)
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        raise SystemExit(2) from None
+    os.makedirs(args.out, exist_ok=True)
+    with open(os.path.join(args.out, "config.json"), "w") as f:
+        json.dump(config, f, indent=2)
+    with open(os.path.join(args.out, "metrics.jsonl"), "w") as f:
+        f.writelines(json.dumps(r) + "\n" for r in rows)
+    c = config["config"]
+    plot_curve(rows, os.path.join(args.out, "eval_curve.png"),
+               f"{c['algo']} {c['task']} ({config['seeds']} seeds, merged runs)", args.baseline)
+    steps = max(r["env_steps"] for r in rows)
+    print(f"merged {len(args.run_dirs)} runs, seeds {config['seed_list']}, {len(rows)} rows up "
+          f"to {steps:,.0f} environment steps, into {args.out}")
+    return config
+
+
+if __name__ == "__main__":
+    main()
