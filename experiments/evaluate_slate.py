@@ -39,14 +39,33 @@ from roca_jax.pretrain import (
 EVAL_FIELDS = ("conv_dtype", "preinit_iterations", "val_frames", "eval_batch")
 
 
-def evaluate_run(run_dir: str, data_root: str, overrides: dict | None = None) -> dict:
-    overrides = dict(overrides or {})
+class BadOverride(ValueError):
+    """A ``--set`` that evaluation cannot take, named."""
+
+
+def check_fields(overrides: dict) -> None:
+    """:class:`BadOverride` naming a ``--set`` field not in :data:`EVAL_FIELDS`."""
     bad = sorted(set(overrides) - set(EVAL_FIELDS))
     if bad:
-        raise ValueError(f"--set {', '.join(bad)}: evaluation may change only "
-                         f"{', '.join(EVAL_FIELDS)}")
+        raise BadOverride(f"--set {', '.join(bad)}: evaluation may change only "
+                          f"{', '.join(EVAL_FIELDS)}")
+
+
+def with_overrides(config, overrides: dict):
+    """``config`` with the ``--set`` fields; :class:`BadOverride` naming a field not in
+    :data:`EVAL_FIELDS` or a value its field does not take."""
+    check_fields(overrides)
+    try:
+        return dataclasses.replace(config, **overrides).validate()
+    except ValueError as err:
+        raise BadOverride(f"--set: {err}") from None
+
+
+def evaluate_run(run_dir: str, data_root: str, overrides: dict | None = None) -> dict:
+    overrides = dict(overrides or {})
+    check_fields(overrides)  # before anything loads
     config, params = load_params(run_dir)
-    config = dataclasses.replace(config, **overrides).validate()
+    config = with_overrides(config, overrides)
     data = load_val_frames(config, data_root)
     metrics = evaluate(Pretrainer(config), params, data, 10**9)  # past the temperature schedule
     return {"run_dir": run_dir, "task": config.task, "val_frames": len(data),
@@ -71,8 +90,8 @@ def main(argv=None) -> dict:
     for run_dir in args.run_dirs or [find_checkpoint(args.task, args.preset)]:
         try:
             row = evaluate_run(run_dir, args.data_root, overrides)
-        except ValueError as e:  # a bad --set, named
-            parser.error(str(e))
+        except BadOverride as err:
+            parser.error(str(err))
         rows.append(row)
         print(f"{run_dir}: FG-ARI {row['fg_ari']:.4f}, the OCRL code's ari "
               f"{row['ocrl_ari']:.4f}, object purity {row['object_purity']:.3f}, sharing a "

@@ -12,7 +12,8 @@
 #   PROFILE=1 issue 6, after the pixel runs, in the time they leave: where the pixel loop's
 #             time goes (experiments.profile_loop, Navigation5x5, paper preset, 3 seeds, bf16;
 #             with and without the determinism flag; PROFILE_ND=0 skips the run without it)
-#   NAVPIX=1  issue 6: ROCA from pixels on Navigation5x5, paper preset, 3 vmapped seeds, bf16
+#   NAVPIX=1  issue 6: ROCA from pixels on Navigation5x5, paper preset, PIX_SEEDS (default 3)
+#             vmapped seeds from PIX_SEED (see pixel_run below), bf16
 #             matmuls and replay, NAVPIX_STEPS (default 400k; buffer as large) per seed, checkpointed every 10 evaluations and at the time limit
 #             (resumes on a warm machine); metrics, config and log come back
 #   ORPIX=0   issue 6: ROCA from pixels on Object Reaching (VOYC), paper preset, 3 vmapped
@@ -109,8 +110,10 @@ if [ "${ORPIX:-0}" = 1 ] && [ $(left) -gt 300 ]; then
 fi
 if [ "${PROFILE:-1}" = 1 ] && [ $(left) -gt 200 ]; then
   for nd in "" $( [ "${PROFILE_ND:-1}" = 1 ] && echo --nondeterministic ); do
-    st "profile_loop Navigation5x5 pixels paper 3 seeds $nd"
-    timeout ${PROFILE_TIMEOUT:-200} python3 -m experiments.profile_loop --seeds 3 --set compute_dtype=bfloat16 --set replay_dtype=bfloat16 --set buffer_size=100000 $nd --out $OUT/profile_loop${nd:+_nondet}.json 2>&1 | tail -9 | tee -a $OUT/profile_loop.txt
+    [ $(left) -gt 90 ] || { st "no time for profile_loop $nd"; break; }
+    PT=$(( $(left) - 30 )); [ $PT -gt ${PROFILE_TIMEOUT:-200} ] && PT=${PROFILE_TIMEOUT:-200}
+    st "profile_loop Navigation5x5 pixels paper 3 seeds $nd (limit $PT s)"
+    timeout $PT python3 -m experiments.profile_loop --seeds 3 --set compute_dtype=bfloat16 --set replay_dtype=bfloat16 --set buffer_size=100000 $nd --out $OUT/profile_loop${nd:+_nondet}.json 2>&1 | tail -9 | tee -a $OUT/profile_loop.txt
   done
 fi
 if [ "${LBENCH:-0}" = 1 ] && [ $(left) -gt 150 ]; then

@@ -26,6 +26,10 @@ import sys
 from experiments.compare_runs import load_run
 from roca_jax.run_log import plot_curve
 
+#: The parts of a run's ``config.json`` that may differ between the runs merged (everything
+#: else, the config and e.g. OCRL's PPO settings, must be equal).
+PER_RUN = ("seeds", "first_seed", "slate_run_dir", "device", "deterministic_gpu")
+
 
 def merge(run_dirs: list[str]) -> tuple[dict, list[dict]]:
     """``(config.json of the merged run, its metrics rows)``; ``ValueError`` naming what stops
@@ -41,10 +45,16 @@ def merge(run_dirs: list[str]) -> tuple[dict, list[dict]]:
                              f"of one configuration")
         differ = sorted(k for k in set(saved["config"]) | set(first["config"])
                         if saved["config"].get(k) != first["config"].get(k))
+        differ += sorted(k for k in set(saved) | set(first)
+                         if k not in PER_RUN and saved.get(k) != first.get(k))
         if differ:
-            pairs = ", ".join(f"{k}: {first['config'].get(k)!r} in {first_dir}, "
-                              f"{saved['config'].get(k)!r} in {run_dir}" for k in differ)
+            def value(d, k):
+                return d["config"].get(k) if k in d["config"] or k not in d else d.get(k)
+            pairs = ", ".join(f"{k}: {value(first, k)!r} in {first_dir}, "
+                              f"{value(saved, k)!r} in {run_dir}" for k in differ)
             raise ValueError(f"the runs' configs differ ({pairs})")
+        # The encoder folder may lie elsewhere on each machine: compared by its name (the
+        # task's committed SLATE is found by name), not by its path.
         if os.path.basename(str(saved.get("slate_run_dir"))) != os.path.basename(
                 str(first.get("slate_run_dir"))):
             raise ValueError(f"{run_dir} encodes with {saved.get('slate_run_dir')}, {first_dir} "
@@ -59,12 +69,12 @@ def merge(run_dirs: list[str]) -> tuple[dict, list[dict]]:
         raise ValueError("the runs share no evaluation step")
     last = max(common)
     merged_rows = [r for _, rows in loaded for r in rows if r["env_steps"] <= last]
-    config = {"config": first["config"], "seeds": len(seeds), "first_seed": min(seeds),
-              "seed_list": sorted(seeds), "sweep": {},
-              "slate_run_dir": first.get("slate_run_dir"),
+    config = {k: v for k, v in first.items() if k not in PER_RUN}  # e.g. OCRL's ppo_config
+    config.update({"seeds": len(seeds), "first_seed": min(seeds), "seed_list": sorted(seeds),
+              "sweep": {}, "slate_run_dir": first.get("slate_run_dir"),
               "merged_from": [os.path.abspath(d) for d in run_dirs],
               "devices": [saved.get("device") for saved, _ in loaded],
-              "deterministic_gpu": [saved.get("deterministic_gpu") for saved, _ in loaded]}
+              "deterministic_gpu": [saved.get("deterministic_gpu") for saved, _ in loaded]})
     return config, merged_rows
 
 

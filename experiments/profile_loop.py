@@ -70,8 +70,8 @@ def time_chained(f, carry, repeats: int) -> float:
     return statistics.median(times)
 
 
-def profile(trainer, seeds: int, iters: int, repeats: int) -> dict[str, float]:
-    """Milliseconds per call of each piece (see the module docstring)."""
+def profile(trainer, seeds: int, iters: int, repeats: int) -> tuple[dict, dict]:
+    """``(milliseconds, GFLOP)`` per call of each piece (see the module docstring)."""
     c = trainer.config
     configs = stack_configs([c] * seeds)
     keys = jax.vmap(jax.random.key)(jnp.arange(seeds))
@@ -139,7 +139,8 @@ def profile(trainer, seeds: int, iters: int, repeats: int) -> dict[str, float]:
               f"({gflop[name] / out[name]:6.2f} TFLOP/s)", flush=True)
     evaluate = jax.vmap(lambda r, k: trainer.evaluate(trainer.policy_params(r.train), k))
     gflop["evaluate"] = call_gflop(evaluate, runner, keys)
-    seconds = time_call(lambda r: jax.jit(evaluate)(r, keys), runner, repeats=repeats)[1]
+    evaluate_jit = jax.jit(evaluate)
+    seconds = time_call(lambda r: evaluate_jit(r, keys), runner, repeats=repeats)[1]
     out["evaluate"] = 1e3 * seconds
     print(f"  {'evaluate':15s} {out['evaluate']:9.3f} ms per call, {gflop['evaluate']:8.1f} "
           f"GFLOP in a loop step", flush=True)
@@ -150,7 +151,8 @@ def call_gflop(fn, *args) -> float:
     """XLA's count of the floating-point operations of one call of ``fn`` (from the lowered
     program, before optimisation, nothing compiled), in GFLOP. A loop's body counts once:
     for ``env_step`` one chunk of the reset rows' encoding (``reset_encode_rows``), for
-    ``evaluate`` one step of its episodes."""
+    ``train_step`` one update whatever ``updates_per_step`` is (the paper presets have 1),
+    for ``evaluate`` one step of its episodes."""
     cost = jax.jit(fn).lower(*args).cost_analysis()
     cost = cost[0] if isinstance(cost, list) else cost
     return float((cost or {}).get("flops", float("nan"))) / 1e9

@@ -11,14 +11,15 @@ from experiments.merge_seed_runs import main as merge
 CONFIG = {"algo": "roca", "task": "Navigation5x5", "obs_mode": "slots", "gamma": 0.99}
 
 
-def write_seed_run(path, seed, returns, config=None, device="NVIDIA H100 80GB HBM3"):
+def write_seed_run(path, seed, returns, config=None, device="NVIDIA H100 80GB HBM3",
+                   top=None):
     """A one-seed run folder as ``roca_jax.train --seeds 1 --seed SEED`` leaves it, one
     evaluation per 1000 steps."""
     os.makedirs(path)
     with open(path / "config.json", "w") as f:
         json.dump({"config": config or CONFIG, "seeds": 1, "first_seed": seed, "sweep": {},
                    "slate_run_dir": "/somewhere/pretrained/slate/Navigation5x5",
-                   "device": device, "deterministic_gpu": True}, f)
+                   "device": device, "deterministic_gpu": True, **(top or {})}, f)
     with open(path / "metrics.jsonl", "w") as f:
         for i, value in enumerate(returns):
             f.write(json.dumps({"env_steps": 1000.0 * (i + 1), "eval_return": value,
@@ -26,13 +27,15 @@ def write_seed_run(path, seed, returns, config=None, device="NVIDIA H100 80GB HB
 
 
 def test_one_seed_runs_merge_into_a_run_of_several_seeds(tmp_path, capsys):
-    write_seed_run(tmp_path / "s0", 0, [-4.0, 0.0, 2.0])
-    write_seed_run(tmp_path / "s1", 1, [-2.0, 2.0, 6.0, 8.0], device="NVIDIA H200")
-    write_seed_run(tmp_path / "s2", 2, [-3.0, 1.0, 4.0])
+    ppo = {"ppo_config": {"clip": 0.2}}
+    write_seed_run(tmp_path / "s0", 0, [-4.0, 0.0, 2.0], top=ppo)
+    write_seed_run(tmp_path / "s1", 1, [-2.0, 2.0, 6.0, 8.0], device="NVIDIA H200", top=ppo)
+    write_seed_run(tmp_path / "s2", 2, [-3.0, 1.0, 4.0], top=ppo)
     out = tmp_path / "merged"
     config = merge([str(tmp_path / f"s{s}") for s in range(3)] + ["--out", str(out),
                                                                   "--baseline", "-1.85"])
     assert config["seeds"] == 3 and config["seed_list"] == [0, 1, 2]
+    assert config["ppo_config"] == {"clip": 0.2} and config["config"] == CONFIG
     assert config["devices"] == ["NVIDIA H100 80GB HBM3", "NVIDIA H200", "NVIDIA H100 80GB HBM3"]
     assert sorted(os.listdir(out)) == ["config.json", "eval_curve.png", "metrics.jsonl"]
     rows = [json.loads(line) for line in open(out / "metrics.jsonl")]
@@ -47,9 +50,12 @@ def test_one_seed_runs_merge_into_a_run_of_several_seeds(tmp_path, capsys):
     (dict(seed=0), "seed(s) [0] of"),
     (dict(seed=1, config={**CONFIG, "gamma": 0.9}),
      "the runs' configs differ (gamma: 0.99 in"),
+    (dict(seed=1, top={"ppo_config": {"clip": 0.1}}),  # OCRL keeps its PPO settings apart
+     "the runs' configs differ (ppo_config: {'clip': 0.2} in"),
 ])
 def test_runs_that_are_not_one_experiment_are_refused(tmp_path, capsys, second, message):
-    write_seed_run(tmp_path / "a", 0, [1.0])
+    write_seed_run(tmp_path / "a", 0, [1.0], top={"ppo_config": {"clip": 0.2}})
+    second.setdefault("top", {"ppo_config": {"clip": 0.2}})
     write_seed_run(tmp_path / "b", returns=[2.0], **second)
     with pytest.raises(SystemExit):
         merge([str(tmp_path / "a"), str(tmp_path / "b"), "--out", str(tmp_path / "m")])
