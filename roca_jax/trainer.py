@@ -338,14 +338,16 @@ class Trainer:
             actor_params = actor_params["actor"]
         elif self.slate_online:  # the slots are already the current SLATE's
             actor_params = actor_params["actor"]
-        if self.models.discrete:
-            logits = self.models.actor.apply(actor_params, slots)
-            best = lambda: jnp.argmax(logits, axis=-1)  # noqa: E731
-            drawn = lambda: jax.random.categorical(key, logits)  # noqa: E731
-        else:
-            mean, log_std = self.models.actor.apply(actor_params, slots)
-            best = lambda: deterministic_action(mean)  # noqa: E731
-            drawn = lambda: sample_tanh_gaussian(mean, log_std, key)[0]  # noqa: E731
+        out = self.models.actor.apply(actor_params, slots)
+
+        def best():
+            return (jnp.argmax(out, axis=-1) if self.models.discrete
+                    else deterministic_action(out[0]))
+
+        def drawn():
+            return (jax.random.categorical(key, out) if self.models.discrete
+                    else sample_tanh_gaussian(*out, key)[0])
+
         if isinstance(greedy, bool):
             return best() if greedy else drawn()
         a, b = best(), drawn()
