@@ -51,21 +51,14 @@ def check_fields(overrides: dict) -> None:
                           f"{', '.join(EVAL_FIELDS)}")
 
 
-def with_overrides(config, overrides: dict):
-    """``config`` with the ``--set`` fields; :class:`BadOverride` naming a field not in
-    :data:`EVAL_FIELDS` or a value its field does not take."""
-    check_fields(overrides)
-    try:
-        return dataclasses.replace(config, **overrides).validate()
-    except ValueError as err:
-        raise BadOverride(f"--set: {err}") from None
-
-
 def evaluate_run(run_dir: str, data_root: str, overrides: dict | None = None) -> dict:
     overrides = dict(overrides or {})
     check_fields(overrides)  # before anything loads
     config, params = load_params(run_dir)
-    config = with_overrides(config, overrides)
+    try:
+        config = dataclasses.replace(config, **overrides).validate()
+    except ValueError as err:  # a value its field does not take
+        raise BadOverride(f"--set: {err}") from None
     data = load_val_frames(config, data_root)
     metrics = evaluate(Pretrainer(config), params, data, 10**9)  # past the temperature schedule
     return {"run_dir": run_dir, "task": config.task, "val_frames": len(data),

@@ -43,16 +43,15 @@ def merge(run_dirs: list[str]) -> tuple[dict, list[dict]]:
         if saved.get("sweep"):
             raise ValueError(f"{run_dir} is a sweep ({sorted(saved['sweep'])}); merge runs "
                              f"of one configuration")
-        differ = sorted(k for k in set(saved["config"]) | set(first["config"])
-                        if saved["config"].get(k) != first["config"].get(k))
-        differ += sorted(k for k in set(saved) | set(first)
-                         if k not in PER_RUN and saved.get(k) != first.get(k))
+        # the config's fields, then the rest of config.json (e.g. OCRL's ppo_config)
+        pairs = [(k, first["config"].get(k), saved["config"].get(k))
+                 for k in sorted(set(saved["config"]) | set(first["config"]))]
+        pairs += [(k, first.get(k), saved.get(k)) for k in sorted(set(saved) | set(first))
+                  if k not in PER_RUN and k != "config"]
+        differ = [f"{k}: {a!r} in {first_dir}, {b!r} in {run_dir}" for k, a, b in pairs
+                  if a != b]
         if differ:
-            def value(d, k):
-                return d["config"].get(k) if k in d["config"] or k not in d else d.get(k)
-            pairs = ", ".join(f"{k}: {value(first, k)!r} in {first_dir}, "
-                              f"{value(saved, k)!r} in {run_dir}" for k in differ)
-            raise ValueError(f"the runs' configs differ ({pairs})")
+            raise ValueError(f"the runs' configs differ ({', '.join(differ)})")
         # The encoder folder may lie elsewhere on each machine: compared by its name (the
         # task's committed SLATE is found by name), not by its path.
         if os.path.basename(str(saved.get("slate_run_dir"))) != os.path.basename(
@@ -70,11 +69,11 @@ def merge(run_dirs: list[str]) -> tuple[dict, list[dict]]:
     last = max(common)
     merged_rows = [r for _, rows in loaded for r in rows if r["env_steps"] <= last]
     config = {k: v for k, v in first.items() if k not in PER_RUN}  # e.g. OCRL's ppo_config
-    config.update({"seeds": len(seeds), "first_seed": min(seeds), "seed_list": sorted(seeds),
-              "sweep": {}, "slate_run_dir": first.get("slate_run_dir"),
-              "merged_from": [os.path.abspath(d) for d in run_dirs],
-              "devices": [saved.get("device") for saved, _ in loaded],
-              "deterministic_gpu": [saved.get("deterministic_gpu") for saved, _ in loaded]})
+    config.update(seeds=len(seeds), first_seed=min(seeds), seed_list=sorted(seeds),
+                  slate_run_dir=first.get("slate_run_dir"),
+                  merged_from=[os.path.abspath(d) for d in run_dirs],
+                  devices=[saved.get("device") for saved, _ in loaded],
+                  deterministic_gpu=[saved.get("deterministic_gpu") for saved, _ in loaded])
     return config, merged_rows
 
 

@@ -667,12 +667,11 @@ class Trainer:
         k_both, k_unseen = jax.random.split(key)
         n = self.config.eval_episodes
         both = self.episodes(actor_params, k_both, 2 * n, jnp.arange(2 * n) < n)
-        out = jax.tree.map(lambda x: x[:n], {k: both[k] for k in ("return", "success")})
-        sampled = jax.tree.map(lambda x: x[n:], {k: both[k] for k in ("return", "success")})
-        metrics = {"eval_return": out["return"].mean(), "eval_return_std": out["return"].std(),
-                   "eval_success": out["success"].mean(),
-                   "eval_return_sampled": sampled["return"].mean(),
-                   "eval_success_sampled": sampled["success"].mean(),
+        ret, success = both["return"], both["success"]  # the first n greedy, then sampled
+        metrics = {"eval_return": ret[:n].mean(), "eval_return_std": ret[:n].std(),
+                   "eval_success": success[:n].mean(),
+                   "eval_return_sampled": ret[n:].mean(),
+                   "eval_success_sampled": success[n:].mean(),
                    "eval_steps": both["steps"]}
         unseen = unseen_distractor_colors(self.env_params)
         if unseen is not None and self.config.unseen_eval_episodes > 0:
