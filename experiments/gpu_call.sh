@@ -21,6 +21,11 @@
 #             seed, the same checkpointing as NAVPIX (needs the MuJoCo 3.17 wheels in .whl)
 #   LBENCH=0  issue 6's whole-loop benchmark from pixels (bench_updates --loop-only, 1 and 8
 #             seeds)
+#   NAVS=0    issue 5: Navigation5x5 SLATE, paper sizes, the committed encoder's 20k-step short
+#             schedule (warm-up 2k, temperature over 10k), once per word of NAVS_VARIANTS
+#             (default "lr_encoder=3e-4"; each word FIELD=VALUE[,FIELD=VALUE]) in
+#             ../slate_navs_<word>, time-limited to what is left; params, metrics and
+#             attention maps come back
 #   NAV=1     a chunk of the Navigation5x5 SLATE on the paper's schedule (resumes from
 #             ../slate_nav_paper, or from runs/resume/slate_nav_paper when carried)
 # Set a step to 0 to skip it, e.g. `OR=0 NAV=0 LIMIT=300 bash experiments/gpu_call.sh`.
@@ -87,6 +92,18 @@ if [ "${SBENCH:-1}" = 1 ] && [ $(left) -gt 200 ]; then
   timeout 100 python3 -m experiments.bench_slate --batch-sizes 32 --calls 3 --seeds 4 --members-by map --out $OUT/bench_slate_map.json 2>&1 | tail -3
   st "bench_slate nondeterministic"
   timeout 85 python3 -m experiments.bench_slate --batch-sizes 32 --calls 5 --nondeterministic --out $OUT/bench_slate_nondet.json 2>&1 | tail -3
+fi
+if [ "${NAVS:-0}" = 1 ]; then
+  for v in ${NAVS_VARIANTS:-lr_encoder=3e-4}; do
+    [ $(left) -gt 150 ] || { st "no time for SLATE $v"; break; }
+    W=${v//[=,]/_}; R=../slate_navs_$W; TL=$(( $(left) - 75 )); SETS=""
+    for fv in ${v//,/ }; do SETS="$SETS --set $fv"; done
+    if [ -d $R/checkpoints ]; then RES="--resume"; else RES=""; rm -rf $R; fi
+    st "Navigation5x5 SLATE $v $RES, time-limit $TL"
+    python3 -m roca_jax.pretrain --task navigation5x5 --preset paper $RES --steps 20000 --set lr_warmup_steps=2000 --set tau_steps=10000 --set eval_every=2500 --set checkpoint_every=2500 --set log_every=500 $SETS --run-dir $R --data-root ../slate_data --time-limit $TL 2>&1 | tee $OUT/slate_navs_$W.txt | grep -v "^\s*$" | tail -25
+    timeout 50 python3 -m experiments.slate_attention_maps --task navigation5x5 --run-dir $R --data-root ../slate_data --frames 4 --out $R/attention.png 2>&1 | tail -2
+    mkdir -p $OUT/slate_navs_$W; cp -r $R/params $R/*.json* $R/*.png $R/*.txt $OUT/slate_navs_$W/ 2>/dev/null; du -sh $OUT/slate_navs_$W
+  done
 fi
 # pixel_run NAME TASK STEPS: ROCA from pixels, paper preset, PIX_SEEDS (default 3) vmapped
 # seeds, bf16 matmuls and replay, STEPS per seed (buffer as large), in ../NAME, resumed when it
