@@ -129,8 +129,8 @@ if [ "${PROFILE:-1}" = 1 ] && [ $(left) -gt 200 ]; then
   for nd in "" $( [ "${PROFILE_ND:-1}" = 1 ] && echo --nondeterministic ); do
     [ $(left) -gt 90 ] || { st "no time for profile_loop $nd"; break; }
     PT=$(( $(left) - 30 )); [ $PT -gt ${PROFILE_TIMEOUT:-200} ] && PT=${PROFILE_TIMEOUT:-200}
-    st "profile_loop Navigation5x5 pixels paper 3 seeds $nd (limit $PT s)"
-    timeout $PT python3 -m experiments.profile_loop --seeds 3 --set compute_dtype=bfloat16 --set replay_dtype=bfloat16 --set buffer_size=100000 $nd --out $OUT/profile_loop${nd:+_nondet}.json 2>&1 | tail -9 | tee -a $OUT/profile_loop.txt
+    st "profile_loop Navigation5x5 pixels paper ${PROFILE_SEEDS:-3} seeds $nd (limit $PT s)"
+    timeout $PT python3 -m experiments.profile_loop --seeds ${PROFILE_SEEDS:-3} --set compute_dtype=bfloat16 --set replay_dtype=bfloat16 --set buffer_size=100000 $nd --out $OUT/profile_loop${nd:+_nondet}.json 2>&1 | tee -a $OUT/profile_loop.txt | tail -25
   done
 fi
 if [ "${LBENCH:-0}" = 1 ] && [ $(left) -gt 150 ]; then
