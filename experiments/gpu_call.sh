@@ -10,8 +10,9 @@
 #   SBENCH=1  bench_slate: matmul precision default/bfloat16, conv_dtype=bfloat16, four
 #             members by lax.map, and without the determinism flag
 #   PROFILE=1 issue 6, after the pixel runs, in the time they leave: where the pixel loop's
-#             time goes (experiments.profile_loop, Navigation5x5, paper preset, 3 seeds, bf16;
-#             with and without the determinism flag; PROFILE_ND=0 skips the run without it)
+#             time goes (experiments.profile_loop, Navigation5x5, paper preset, PROFILE_SEEDS
+#             (default 3) seeds, bf16; with and without the determinism flag; PROFILE_ND=0
+#             skips the run without it)
 #   NAVPIX=1  issue 6: ROCA from pixels on Navigation5x5, paper preset, PIX_SEEDS (default 3)
 #             vmapped seeds from PIX_SEED (see pixel_run below), bf16
 #             matmuls and replay, NAVPIX_STEPS (default 400k; buffer as large) per seed, checkpointed every 10 evaluations and at the time limit
