@@ -25,7 +25,8 @@
 #   NAVS=0    issue 5: Navigation5x5 SLATE, paper sizes, the committed encoder's 20k-step short
 #             schedule (warm-up 2k, temperature over 10k), once per word of NAVS_VARIANTS
 #             (default "lr_encoder=3e-4"; each word FIELD=VALUE[,FIELD=VALUE]) in
-#             ../slate_navs_<word>, time-limited to what is left; params, metrics and
+#             ../slate_navs_<word, "=" and "," as "_">, time-limited to what is left (short_slate
+#             below, as OR); params, metrics and
 #             attention maps come back
 #   NAV=1     a chunk of the Navigation5x5 SLATE on the paper's schedule (resumes from
 #             ../slate_nav_paper, or from runs/resume/slate_nav_paper when carried)
@@ -75,14 +76,20 @@ except Exception as e:
     print("compare failed", e)
 PY
 fi
+# short_slate NAME TASK MARGIN [--set FIELD=VALUE ...]: a SLATE at paper sizes on the
+# committed encoders' 20k-step short schedule (warm-up 2k, temperature over 10k) in ../NAME,
+# resumed when it has checkpoints, time-limited to what is left less MARGIN seconds; its log,
+# attention maps, params and metrics come back under $OUT/NAME(.txt)
+short_slate() {
+  local N=$1 T=$2 R=../$1 TL=$(( $(left) - $3 )) RES=""; shift 3
+  if [ -d $R/checkpoints ]; then RES="--resume"; else rm -rf $R; fi
+  st "$T SLATE $N $* $RES, time-limit $TL"
+  python3 -m roca_jax.pretrain --task $T --preset paper $RES --steps 20000 --set lr_warmup_steps=2000 --set tau_steps=10000 --set eval_every=2500 --set checkpoint_every=2500 --set log_every=500 "$@" --run-dir $R --data-root ../slate_data --time-limit $TL 2>&1 | tee $OUT/$N.txt | grep -v "^\s*$" | tail -25
+  timeout 50 python3 -m experiments.slate_attention_maps --task $T --run-dir $R --data-root ../slate_data --frames 4 --out $R/attention.png 2>&1 | tail -3
+  mkdir -p $OUT/$N; cp -r $R/params $R/*.json* $R/*.png $R/*.txt $OUT/$N/ 2>/dev/null; du -sh $OUT/$N
+}
 if [ "${OR:-1}" = 1 ] && [ $(left) -gt 200 ]; then
-  R=../slate_or; TL=$(( $(left) - 70 ))
-  if [ -d $R/checkpoints ]; then ORRES="--resume"; else ORRES=""; rm -rf $R; fi
-  st "object reaching SLATE $ORRES, time-limit $TL"
-  python3 -m roca_jax.pretrain --task object_reaching --preset paper $ORRES --steps 20000 --set lr_warmup_steps=2000 --set tau_steps=10000 --set eval_every=2500 --set checkpoint_every=2500 --set log_every=500 --set num_frames=300000 --run-dir $R --data-root ../slate_data --time-limit $TL 2>&1 | grep -v "^\s*$" | tail -25 | tee $OUT/slate_or.txt
-  st "attention maps"
-  timeout 50 python3 -m experiments.slate_attention_maps --task object_reaching --run-dir $R --data-root ../slate_data --frames 4 --out $R/attention.png 2>&1 | tail -3
-  mkdir -p $OUT/slate_or; cp -r $R/params $R/*.json* $R/*.png $R/*.txt $OUT/slate_or/ 2>/dev/null; du -sh $OUT/slate_or
+  short_slate slate_or object_reaching 70 --set num_frames=300000
 fi
 if [ "${SBENCH:-1}" = 1 ] && [ $(left) -gt 200 ]; then
   st "bench_slate precision default/bfloat16 (deterministic)"
@@ -97,13 +104,8 @@ fi
 if [ "${NAVS:-0}" = 1 ]; then
   for v in ${NAVS_VARIANTS:-lr_encoder=3e-4}; do
     [ $(left) -gt 150 ] || { st "no time for SLATE $v"; break; }
-    W=${v//[=,]/_}; R=../slate_navs_$W; TL=$(( $(left) - 75 )); SETS=""
-    for fv in ${v//,/ }; do SETS="$SETS --set $fv"; done
-    if [ -d $R/checkpoints ]; then RES="--resume"; else RES=""; rm -rf $R; fi
-    st "Navigation5x5 SLATE $v $RES, time-limit $TL"
-    python3 -m roca_jax.pretrain --task navigation5x5 --preset paper $RES --steps 20000 --set lr_warmup_steps=2000 --set tau_steps=10000 --set eval_every=2500 --set checkpoint_every=2500 --set log_every=500 $SETS --run-dir $R --data-root ../slate_data --time-limit $TL 2>&1 | tee $OUT/slate_navs_$W.txt | grep -v "^\s*$" | tail -25
-    timeout 50 python3 -m experiments.slate_attention_maps --task navigation5x5 --run-dir $R --data-root ../slate_data --frames 4 --out $R/attention.png 2>&1 | tail -2
-    mkdir -p $OUT/slate_navs_$W; cp -r $R/params $R/*.json* $R/*.png $R/*.txt $OUT/slate_navs_$W/ 2>/dev/null; du -sh $OUT/slate_navs_$W
+    SETS=""; for fv in ${v//,/ }; do SETS="$SETS --set $fv"; done
+    short_slate slate_navs_${v//[=,]/_} navigation5x5 75 $SETS
   done
 fi
 # pixel_run NAME TASK STEPS: ROCA from pixels, paper preset, PIX_SEEDS (default 3) vmapped
