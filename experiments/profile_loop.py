@@ -20,7 +20,8 @@ one call's dispatch does not count):
 - ``evaluate``: one evaluation (greedy and sampled episodes, encoded step by step), once.
 
 It prints milliseconds per call, XLA's count of each call's floating-point operations (GFLOP,
-and what that makes per second: how far a piece is from the card's arithmetic limit), and the
+and what that makes per second: how far a piece is from the card's arithmetic limit) and of
+the bytes it reads and writes (GB, and GB/s: how far it is from the memory's), and the
 share of an evaluation interval (``iters_per_eval`` training steps and one evaluation) each
 takes, and writes them as JSON. With ``--obs state``
 (object vectors) there is no ``encode``.
@@ -70,8 +71,9 @@ def time_chained(f, carry, repeats: int) -> float:
     return statistics.median(times)
 
 
-def profile(trainer, seeds: int, iters: int, repeats: int) -> tuple[dict, dict]:
-    """``(milliseconds, GFLOP)`` per call of each piece (see the module docstring)."""
+def profile(trainer, seeds: int, iters: int, repeats: int) -> tuple[dict, dict, dict]:
+    """``(milliseconds, GFLOP, GB accessed)`` per call of each piece (see the module
+    docstring)."""
     c = trainer.config
     configs = stack_configs([c] * seeds)
     keys = jax.vmap(jax.random.key)(jnp.arange(seeds))
@@ -129,33 +131,37 @@ def profile(trainer, seeds: int, iters: int, repeats: int) -> tuple[dict, dict]:
         pieces["encode_bf16conv"] = (encode_bf16, (slots, frames))
     pieces.update(env_step=(env_step, runner), update=(update, (runner.train, runner.buffer)),
                   train_step=(train_step, runner))
-    out, gflop = {}, {}
+    out, gflop, gbytes = {}, {}, {}
     for name, (fn, carry) in pieces.items():
-        gflop[name] = call_gflop(jax.vmap(fn), carry, keys, configs)
+        gflop[name], gbytes[name] = call_cost(jax.vmap(fn), carry, keys, configs)
         f = scanned(fn, iters)
         seconds = time_chained(lambda x, f=f: f(x, keys, configs), carry, repeats)
         out[name] = 1e3 * seconds / iters
         print(f"  {name:15s} {out[name]:9.3f} ms per call, {gflop[name]:8.1f} GFLOP "
-              f"({gflop[name] / out[name]:6.2f} TFLOP/s)", flush=True)
+              f"({gflop[name] / out[name]:6.2f} TFLOP/s), {gbytes[name]:8.2f} GB "
+              f"({gbytes[name] / out[name] * 1e3:7.1f} GB/s)", flush=True)
     evaluate = jax.vmap(lambda r, k: trainer.evaluate(trainer.policy_params(r.train), k))
-    gflop["evaluate"] = call_gflop(evaluate, runner, keys)
+    gflop["evaluate"], gbytes["evaluate"] = call_cost(evaluate, runner, keys)
     evaluate_jit = jax.jit(evaluate)
     seconds = time_call(lambda r: evaluate_jit(r, keys), runner, repeats=repeats)[1]
     out["evaluate"] = 1e3 * seconds
     print(f"  {'evaluate':15s} {out['evaluate']:9.3f} ms per call, {gflop['evaluate']:8.1f} "
-          f"GFLOP in a loop step", flush=True)
-    return out, gflop
+          f"GFLOP and {gbytes['evaluate']:.2f} GB in a loop step", flush=True)
+    return out, gflop, gbytes
 
 
-def call_gflop(fn, *args) -> float:
-    """XLA's count of the floating-point operations of one call of ``fn`` (from the lowered
-    program, before optimisation, nothing compiled), in GFLOP. A loop's body counts once:
-    for ``env_step`` one chunk of the reset rows' encoding (``reset_encode_rows``), for
-    ``train_step`` one update whatever ``updates_per_step`` is (the paper presets have 1),
-    for ``evaluate`` one step of its episodes."""
+def call_cost(fn, *args) -> tuple[float, float]:
+    """XLA's count of the floating-point operations (GFLOP) and of the bytes read and
+    written (GB) of one call of ``fn``, from the lowered program, before optimisation and
+    fusion, nothing compiled (so the bytes are an upper bound on what the fused program
+    moves). A loop's body counts once: for ``env_step`` one chunk of the reset rows'
+    encoding (``reset_encode_rows``), for ``train_step`` one update whatever
+    ``updates_per_step`` is (the paper presets have 1), for ``evaluate`` one step of its
+    episodes."""
     cost = jax.jit(fn).lower(*args).cost_analysis()
-    cost = cost[0] if isinstance(cost, list) else cost
-    return float((cost or {}).get("flops", float("nan"))) / 1e9
+    cost = (cost[0] if isinstance(cost, list) else cost) or {}
+    return (float(cost.get("flops", float("nan"))) / 1e9,
+            float(cost.get("bytes accessed", float("nan"))) / 1e9)
 
 
 def main(argv=None) -> dict:
@@ -186,7 +192,7 @@ def main(argv=None) -> dict:
     print(f"{c.task} ({args.obs}), {args.preset} preset, {args.seeds} seed(s), {c.num_envs} "
           f"envs, batch {c.batch_size}, {c.updates_per_step} update(s) per step, on {kind}, "
           f"jax {jax.__version__}")
-    ms, gflop = profile(trainer, args.seeds, args.iters, args.repeats)
+    ms, gflop, gbytes = profile(trainer, args.seeds, args.iters, args.repeats)
     interval = c.iters_per_eval * ms["train_step"] + ms["evaluate"]
     shares = {"train_steps": c.iters_per_eval * ms["train_step"] / interval,
               "evaluate": ms["evaluate"] / interval}
@@ -200,6 +206,7 @@ def main(argv=None) -> dict:
                   sys.argv[1:] if argv is None else argv),
               "task": c.task, "obs": args.obs, "preset": args.preset, "seeds": args.seeds,
               "overrides": overrides, "ms_per_call": ms, "gflop_per_call": gflop,
+              "gb_accessed_per_call": gbytes,
               "iters_per_eval": c.iters_per_eval, "interval_s": interval / 1e3,
               "shares": shares, "env_steps_per_s": steps_per_s}
     return write_result(result, args.out)
