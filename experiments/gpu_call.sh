@@ -20,6 +20,9 @@
 #   ORPIX=0   issue 6: ROCA from pixels on Object Reaching (VOYC), paper preset, 3 vmapped
 #             seeds, bf16 matmuls and replay, ORPIX_STEPS (default 1M, the paper's budget) per
 #             seed, the same checkpointing as NAVPIX (needs the MuJoCo 3.17 wheels in .whl)
+#   ABL_ALGOS issue 7: for each ALGO in the list (default none), the Navigation5x5 run from
+#             pixels as NAVPIX (pixel_run below) with --algo ALGO, ABL_STEPS (default 300k) per
+#             seed, in ../abl_ALGO (with PIX_SEED, ../abl_ALGO_sS)
 #   LBENCH=0  issue 6's whole-loop benchmark from pixels (bench_updates --loop-only, 1 and 8
 #             seeds)
 #   NAVS=0    issue 5: Navigation5x5 SLATE, paper sizes, the committed encoder's 20k-step short
@@ -108,17 +111,17 @@ if [ "${NAVS:-0}" = 1 ]; then
     short_slate slate_navs_${v//[=,]/_} navigation5x5 75 $SETS
   done
 fi
-# pixel_run NAME TASK STEPS: ROCA from pixels, paper preset, PIX_SEEDS (default 3) vmapped
-# seeds, bf16 matmuls and replay, STEPS per seed (buffer as large), in ../NAME, resumed when it
-# has checkpoints; PIX_SEED=S starts at seed S, in ../NAME_sS (one-seed runs merge into one
-# curve with experiments/merge_seed_runs.py); PIXEL_SET adds options, e.g.
-# PIXEL_SET="--set slate_conv_dtype=bfloat16"
+# pixel_run NAME TASK STEPS [ARGS...]: ROCA (or ARGS' --algo) from pixels, paper preset,
+# PIX_SEEDS (default 3) vmapped seeds, bf16 matmuls and replay, STEPS per seed (buffer as
+# large), in ../NAME, resumed when it has checkpoints; PIX_SEED=S starts at seed S, in
+# ../NAME_sS (one-seed runs merge into one curve with experiments/merge_seed_runs.py);
+# PIXEL_SET adds options to every run, e.g. PIXEL_SET="--set slate_conv_dtype=bfloat16"
 pixel_run() {
-  local N=$1${PIX_SEED:+_s$PIX_SEED}
+  local N=$1${PIX_SEED:+_s$PIX_SEED} T=$2 S=$3; shift 3
   local R=../$N TL=$(( $(left) - 60 )) RES="" SEEDS="--seeds ${PIX_SEEDS:-3} ${PIX_SEED:+--seed $PIX_SEED}"
   if [ -d $R/checkpoints ]; then RES="--resume"; else rm -rf $R; fi
-  st "$2 from pixels, $SEEDS $RES, time-limit $TL"
-  timeout $(( $(left) - 15 )) python3 -m roca_jax.train --task $2 --preset paper $SEEDS $RES --steps $3 --set buffer_size=$3 --set compute_dtype=bfloat16 --set replay_dtype=bfloat16 ${PIXEL_SET:-} --run-dir $R --time-limit $TL --checkpoint-every 10 2>&1 | tee $OUT/${N}_$(date +%H%M).txt | grep -v "^\s*$" | tail -20
+  st "$T from pixels $*, $SEEDS $RES, time-limit $TL"
+  timeout $(( $(left) - 15 )) python3 -m roca_jax.train --task $T --preset paper $SEEDS $RES --steps $S --set buffer_size=$S --set compute_dtype=bfloat16 --set replay_dtype=bfloat16 ${PIXEL_SET:-} "$@" --run-dir $R --time-limit $TL --checkpoint-every 10 2>&1 | tee $OUT/${N}_$(date +%H%M).txt | grep -v "^\s*$" | tail -20
   mkdir -p $OUT/$N; ls -la $R | tee $OUT/$N/ls.txt
   for f in metrics.jsonl config.json eval_curve.png; do [ -f $R/$f ] && cp $R/$f $OUT/$N/; done
 }
@@ -128,6 +131,10 @@ fi
 if [ "${ORPIX:-0}" = 1 ] && [ $(left) -gt 300 ]; then
   pixel_run or_pixels object_reaching ${ORPIX_STEPS:-1000000}
 fi
+for a in ${ABL_ALGOS:-}; do
+  [ $(left) -gt 300 ] || { st "no time for ablation $a"; break; }
+  pixel_run abl_$a navigation5x5 ${ABL_STEPS:-300000} --algo $a
+done
 if [ "${PROFILE:-1}" = 1 ] && [ $(left) -gt 200 ]; then
   for nd in "" $( [ "${PROFILE_ND:-1}" = 1 ] && echo --nondeterministic ); do
     [ $(left) -gt 90 ] || { st "no time for profile_loop $nd"; break; }
