@@ -29,8 +29,7 @@
 #             schedule (warm-up 2k, temperature over 10k), once per word of NAVS_VARIANTS
 #             (default "lr_encoder=3e-4"; each word FIELD=VALUE[,FIELD=VALUE]) in
 #             ../slate_navs_<word, "=" and "," as "_">, time-limited to what is left (short_slate
-#             below, as OR); params, metrics and
-#             attention maps come back
+#             below, as OR); params, metrics and attention maps come back
 #   NAV=1     a chunk of the Navigation5x5 SLATE on the paper's schedule (resumes from
 #             ../slate_nav_paper, or from runs/resume/slate_nav_paper when carried)
 # Set a step to 0 to skip it, e.g. `OR=0 NAV=0 LIMIT=300 bash experiments/gpu_call.sh`.

@@ -21,7 +21,8 @@ one call's dispatch does not count):
 
 It prints milliseconds per call, XLA's count of each call's floating-point operations (GFLOP,
 and what that makes per second: how far a piece is from the card's arithmetic limit) and of
-the bytes it reads and writes (GB, and GB/s: how far it is from the memory's), and the
+the bytes it reads and writes before fusion (GB, and GB/s: an upper bound on what it asks of
+the memory; XLA:CPU's fused update moves a fifth of it), and the
 share of an evaluation interval (``iters_per_eval`` training steps and one evaluation) each
 takes, and writes them as JSON. With ``--obs state``
 (object vectors) there is no ``encode``.
@@ -138,15 +139,15 @@ def profile(trainer, seeds: int, iters: int, repeats: int) -> tuple[dict, dict, 
         seconds = time_chained(lambda x, f=f: f(x, keys, configs), carry, repeats)
         out[name] = 1e3 * seconds / iters
         print(f"  {name:15s} {out[name]:9.3f} ms per call, {gflop[name]:8.1f} GFLOP "
-              f"({gflop[name] / out[name]:6.2f} TFLOP/s), {gbytes[name]:8.2f} GB "
-              f"({gbytes[name] / out[name] * 1e3:7.1f} GB/s)", flush=True)
+              f"({gflop[name] / out[name]:6.2f} TFLOP/s), {gbytes[name]:8.2f} GB unfused "
+              f"(at most {gbytes[name] / out[name] * 1e3:7.1f} GB/s)", flush=True)
     evaluate = jax.vmap(lambda r, k: trainer.evaluate(trainer.policy_params(r.train), k))
     gflop["evaluate"], gbytes["evaluate"] = call_cost(evaluate, runner, keys)
     evaluate_jit = jax.jit(evaluate)
     seconds = time_call(lambda r: evaluate_jit(r, keys), runner, repeats=repeats)[1]
     out["evaluate"] = 1e3 * seconds
     print(f"  {'evaluate':15s} {out['evaluate']:9.3f} ms per call, {gflop['evaluate']:8.1f} "
-          f"GFLOP and {gbytes['evaluate']:.2f} GB in a loop step", flush=True)
+          f"GFLOP and {gbytes['evaluate']:.2f} GB unfused in a loop step", flush=True)
     return out, gflop, gbytes
 
 
@@ -206,7 +207,7 @@ def main(argv=None) -> dict:
                   sys.argv[1:] if argv is None else argv),
               "task": c.task, "obs": args.obs, "preset": args.preset, "seeds": args.seeds,
               "overrides": overrides, "ms_per_call": ms, "gflop_per_call": gflop,
-              "gb_accessed_per_call": gbytes,
+              "gb_accessed_unfused_per_call": gbytes,
               "iters_per_eval": c.iters_per_eval, "interval_s": interval / 1e3,
               "shares": shares, "env_steps_per_s": steps_per_s}
     return write_result(result, args.out)
