@@ -36,13 +36,20 @@ def check_types(config) -> None:
     """Raise ``ValueError`` naming the first field of ``config`` whose value is not of its
     annotated type (``int``, ``float``, ``bool`` or ``str``; an integer is a number too), e.g.
     ``gamma='abc' must be a number``: a typo in ``--set`` or in a config file is named,
-    not met later as an error inside JAX. Fields of other annotations are checked by the
-    config's own ``validate``."""
+    not met later as an error inside JAX. A ``Literal[...]`` field must hold one of its
+    values (``conv_dtype='float16' is not one of 'float32', 'bfloat16'``). Fields of other
+    annotations are checked by the config's own ``validate``."""
     hints = typing.get_type_hints(type(config))
     for f in dataclasses.fields(config):
         kind = hints.get(f.name)
+        value = getattr(config, f.name)
+        if typing.get_origin(kind) is typing.Literal:
+            allowed = typing.get_args(kind)
+            if value not in allowed:
+                raise ValueError(f"{f.name}={value!r} is not one of "
+                                 f"{', '.join(map(repr, allowed))}")
+            continue
         if kind not in _KINDS:
             continue
-        value = getattr(config, f.name)
         if not _admits(kind, value, f.metadata.get("pytree_node", True)):
             raise ValueError(f"{f.name}={value!r} must be {_KINDS[kind]}")

@@ -220,6 +220,31 @@ def test_slot_attention_keeps_slot_count_and_size():
     np.testing.assert_allclose(attn.sum(axis=1), 1.0, rtol=1e-5)
 
 
+def test_implicit_slot_gradient_is_the_last_iterations_from_the_slots_before_it():
+    # slot_grad="implicit": the same forward values; the gradient is that of one iteration
+    # started from the (fixed) slots of the iterations before it, and reaches the initial
+    # slots straight through.
+    inputs = jax.random.normal(jax.random.key(0), (2, 10, 5))
+    init = jax.random.normal(jax.random.key(1), (2, 3, 4))
+    make = lambda n, implicit=False: SlotAttention(slot_size=4, mlp_hidden=8, num_iterations=n,
+                                                   implicit_grad=implicit)
+    params = make(3).init(jax.random.key(2), inputs, init)
+    run = lambda n, implicit, x, z: make(n, implicit).apply(params, x, z)[0]
+    np.testing.assert_array_equal(run(3, True, inputs, init), run(3, False, inputs, init))
+    before_last = run(2, False, inputs, init)
+    one = jax.grad(lambda x, z: jnp.sum(jnp.sin(run(1, False, x, z))), argnums=(0, 1))(
+        inputs, before_last)
+    implicit = jax.grad(lambda x, z: jnp.sum(jnp.sin(run(3, True, x, z))), argnums=(0, 1))(
+        inputs, init)
+    full = jax.grad(lambda x, z: jnp.sum(jnp.sin(run(3, False, x, z))), argnums=(0, 1))(
+        inputs, init)
+    for got, want, other in zip(implicit, one, full, strict=True):
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+        assert not np.allclose(got, other, rtol=1e-3)
+    with pytest.raises(ValueError, match="slot_grad='bogus' is not one of 'full', 'implicit'"):
+        SlateConfig(slot_grad="bogus").validate()
+
+
 def test_preprocess_resizes_uint8_to_unit_floats():
     frames = np.full((2, 50, 50, 3), 255, np.uint8)
     frames[:, :, :25] = 0
