@@ -245,20 +245,10 @@ class TrainConfig:
                 f"total_steps={self.total_steps} leaves no learning after prefill_steps="
                 f"{self.prefill_steps} with num_envs={self.num_envs}"
             )
-        if self.replay_dtype not in ("float32", "bfloat16"):
-            raise ValueError(
-                f"replay_dtype={self.replay_dtype!r} is not one of 'float32', 'bfloat16'")
-        if self.compute_dtype not in ("float32", "bfloat16"):
-            raise ValueError(
-                f"compute_dtype={self.compute_dtype!r} is not one of 'float32', 'bfloat16'"
-            )
         if not (self.action_in_edges or self.action_in_nodes) and self.algo != "ocrl":
             raise ValueError("action_in_edges=False and action_in_nodes=False: no model would "
                              "see the action, so Q(z, a) could not depend on it; keep at "
                              "least one")
-        if self.obs_mode not in OBS_MODES:
-            raise ValueError(f"obs_mode={self.obs_mode!r} is not one of "
-                             f"{', '.join(map(repr, OBS_MODES))}")
         for name in ("num_slots", "slot_size", "unseen_eval_episodes",
                      "slate_preinit_iterations"):
             value = getattr(self, name)
