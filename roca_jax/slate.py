@@ -72,7 +72,6 @@ def _uniform(bound: float):
 
 
 # ------------------------------------------------------------------------------- config
-#: The string fields of :class:`SlateConfig` and the values each may take.
 @struct.dataclass
 class SlateConfig:
     """Sizes, data and schedule of one SLATE pre-training run.
