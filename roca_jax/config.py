@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from typing import Literal
+from typing import Literal, get_args
 
 import jax
 import jax.numpy as jnp
@@ -37,7 +37,8 @@ from roca_jax.fields import check_types, static
 
 #: Observation encoders the trainer knows. ``"pixels"``: the raw uint8 frames themselves, for
 #: the variants whose encoder is trained online (``sac_cnn``, ``roca_cswm``).
-OBS_MODES = ("state", "slots", "pixels")
+ObsMode = Literal["state", "slots", "pixels"]
+OBS_MODES: tuple[str, ...] = get_args(ObsMode)
 
 #: The paper's agent and its comparison systems (``--algo``): name -> one-line description.
 #: Each is a configuration of the one training loop (``roca_jax.trainer``), except ``ocrl``,
@@ -115,7 +116,7 @@ class TrainConfig:
     algo: str = static("roca")
     #: "state": ground-truth object vectors (ROCA:state); "slots": frozen SLATE from pixels;
     #: "pixels": raw uint8 frames, for the ALGOs whose encoder trains online (PIXEL_ALGOS).
-    obs_mode: Literal["state", "slots", "pixels"] = static("state")
+    obs_mode: ObsMode = static("state")
     #: Slots mode: the SLATE sizes this config expects (the reference's table, section 3, in
     #: the presets); a checkpoint of other sizes is refused. 0 accepts the checkpoint's.
     num_slots: int = static(0)
