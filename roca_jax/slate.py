@@ -491,8 +491,10 @@ class SlotAttention(nn.Module):
     torch_gru: bool = False  # TorchGRUCell instead of flax's GRUCell
     #: True: gradients pass only through the last iteration, which starts from the
     #: stop-gradient of the slots before it plus the straight-through initial slots
-    #: (``sg(z) + z0 - sg(z0)``, implicit differentiation of the fixed point as BO-QSA
-    #: writes it); False: through every iteration. The forward values are the same.
+    #: (``sg(z) + (z0 - sg(z0))``, an exact zero added forward: implicit differentiation of
+    #: the fixed point as BO-QSA writes it); False: through every iteration. The forward
+    #: values are the same. The cut is at iteration ``num_iterations``, also for images that
+    #: stop earlier by ``iterations`` (pre-initialised encoding, which no loss differentiates).
     implicit_grad: bool = False
 
     @nn.compact
