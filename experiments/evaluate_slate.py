@@ -86,7 +86,9 @@ def main(argv=None) -> dict:
         except BadOverride as err:
             parser.error(str(err))
         rows.append(row)
-        print(f"{run_dir}: FG-ARI {row['fg_ari']:.4f}, the OCRL code's ari "
+        print(f"{run_dir}: FG-ARI {row['fg_ari']:.4f} ({row['fg_ari_isolated']:.4f} on the "
+              f"{row['frames_isolated']:.0%} of frames with no touching objects), the OCRL "
+              f"code's ari "
               f"{row['ocrl_ari']:.4f}, object purity {row['object_purity']:.3f}, sharing a "
               f"slot {row['objects_sharing_a_slot']:.3f}, slots kept "
               f"{row['slot_stability']:.3f} (random start {row['slot_stability_random']:.3f}) "

@@ -113,6 +113,28 @@ def _object_slot_counts(labels, ids, num_slots: int, num_ids: int):
     return counts, present
 
 
+def touching_pairs(ids: jax.Array, num_ids: int, background: int = 0) -> jax.Array:
+    """Pairs of distinct objects that touch, per image: ``ids`` int ``[B, H, W]`` (ground-truth
+    id per pixel) -> int32 ``[B]``, the number of unordered id pairs ``(i, j)``, ``i != j``,
+    neither ``background``, with a pixel of ``i`` next to a pixel of ``j`` (4-neighbourhood).
+
+    On grid worlds objects in neighbouring cells touch; slot attention tends to merge touching
+    objects, so FG-ARI split by this count tells merging apart from other failures."""
+    if ids.ndim != 3:
+        raise ValueError(f"ids must be [B, H, W], got shape {ids.shape}")
+
+    def adjacency(a, b):  # [B, n, n]: neighbouring pixel pairs by (id of a, id of b)
+        a1 = jax.nn.one_hot(a.reshape(a.shape[0], -1), num_ids, dtype=jnp.float32)
+        b1 = jax.nn.one_hot(b.reshape(b.shape[0], -1), num_ids, dtype=jnp.float32)
+        return jnp.einsum("bpi,bpj->bij", a1, b1)
+
+    adj = adjacency(ids[:, :, 1:], ids[:, :, :-1]) + adjacency(ids[:, 1:, :], ids[:, :-1, :])
+    adj = adj + jnp.swapaxes(adj, 1, 2)
+    real = jnp.arange(num_ids) != background
+    upper = jnp.triu(jnp.ones((num_ids, num_ids), bool), k=1) & real[:, None] & real[None, :]
+    return jnp.sum((adj > 0) & upper, axis=(1, 2)).astype(jnp.int32)
+
+
 def slot_stability(labels_t, ids_t, labels_next, ids_next, num_slots: int, num_ids: int):
     """Objects that stay on their slot between two frames: ``(kept [B], tracked [B])``, where
     ``tracked`` counts objects visible in both frames and ``kept`` those of them whose

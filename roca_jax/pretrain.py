@@ -53,7 +53,7 @@ from roca_jax.cli import (
     sweep_members,
 )
 from roca_jax.config import stack_configs
-from roca_jax.fg_ari import fg_ari, object_binding, ocrl_ari, slot_stability
+from roca_jax.fg_ari import fg_ari, object_binding, ocrl_ari, slot_stability, touching_pairs
 from roca_jax.slate import (
     PRESETS,
     Slate,
@@ -388,7 +388,7 @@ def _eval_fn(config: SlateConfig, num_ids: int):
                                         next_masks, k, num_ids)
         return {"dvae_mse": mse, "cross_entropy": ce, "cross_entropy_other_slots": ce_other,
                 "fg_ari": ari, "ocrl_ari": ocrl, "purity": purity, "shared": shared,
-                "objects": objects,
+                "objects": objects, "touching": touching_pairs(masks, num_ids),
                 "kept": kept,
                 "kept_random": kept_random, "tracked": tracked}
 
@@ -409,9 +409,12 @@ def evaluate(trainer: Pretrainer, params, data: FrameData, step: int,
              member: int = 0) -> dict[str, float]:
     """Held-out metrics over every frame that has a next frame in the same episode (batches
     of ``eval_batch``, the last one padded): means of ``dvae_mse``, ``cross_entropy``,
-    ``cross_entropy_other_slots``, ``fg_ari``, ``ocrl_ari``; ``object_purity`` and
-    ``objects_sharing_a_slot`` (:func:`~roca_jax.fg_ari.object_binding`: objects split over
-    slots, objects merged on one, over every object present); ``slot_stability`` and
+    ``cross_entropy_other_slots``, ``fg_ari``, ``ocrl_ari``; ``fg_ari_isolated`` (FG-ARI over
+    the frames where no two objects touch, :func:`~roca_jax.fg_ari.touching_pairs`; NaN when
+    every frame has touching objects) and ``frames_isolated`` (their fraction);
+    ``object_purity`` and ``objects_sharing_a_slot`` (:func:`~roca_jax.fg_ari.object_binding`:
+    objects split over slots, objects merged on one, over every object present);
+    ``slot_stability`` and
     ``slot_stability_random`` (objects kept on their slot from t to t + 1 with and without slot
     pre-initialisation, over objects seen in both). ``params`` are one member's (``member``,
     whose Gumbel temperature at ``step`` is used); every member is evaluated with the same
@@ -444,10 +447,19 @@ def evaluate(trainer: Pretrainer, params, data: FrameData, step: int,
             "cross_entropy_other_slots": float(v["cross_entropy_other_slots"].mean()),
             "fg_ari": float(np.nanmean(v["fg_ari"])),
             "ocrl_ari": float(np.nanmean(v["ocrl_ari"])),
+            "fg_ari_isolated": _mean_where(v["fg_ari"], v["touching"] == 0),
+            "frames_isolated": float(np.mean(v["touching"] == 0)),
             "object_purity": float(v["purity"].sum()) / objects,
             "objects_sharing_a_slot": float(v["shared"].sum()) / objects,
             "slot_stability": float(v["kept"].sum()) / tracked,
             "slot_stability_random": float(v["kept_random"].sum()) / tracked}
+
+
+def _mean_where(values: np.ndarray, where: np.ndarray) -> float:
+    """NaN-skipping mean of ``values[where]``; NaN when nothing is left."""
+    picked = values[where]
+    picked = picked[~np.isnan(picked)]
+    return float(picked.mean()) if picked.size else float("nan")
 
 
 # ---------------------------------------------------------------------------- logging
@@ -805,7 +817,8 @@ def main(argv=None) -> dict:
                 record({"kind": "val", "step": step, **last_val[i]}, i if members else None)
             if not members:
                 v = last_val[0]
-                print(f"    held-out at step {step:,}: FG-ARI {v['fg_ari']:.4f} (object "
+                print(f"    held-out at step {step:,}: FG-ARI {v['fg_ari']:.4f} (frames with no "
+                      f"touching objects {v['fg_ari_isolated']:.3f}; object "
                       f"purity {v['object_purity']:.3f}, sharing a slot "
                       f"{v['objects_sharing_a_slot']:.3f}; the OCRL code's ari "
                       f"{v['ocrl_ari']:.3f})  mse "

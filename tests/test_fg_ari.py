@@ -15,6 +15,7 @@ from roca_jax.fg_ari import (
     object_binding,
     ocrl_ari,
     slot_stability,
+    touching_pairs,
 )
 from roca_jax.slate import attention_labels
 
@@ -155,6 +156,26 @@ def test_object_binding_tells_split_objects_from_merged_ones():
     # no object at all: nothing counted
     empty = object_binding(jnp.zeros((1, 4), jnp.int32), jnp.zeros((1, 4), jnp.int32), 3, 4)
     assert [float(x[0]) for x in empty] == [0.0, 0.0, 0.0]
+
+
+def test_touching_pairs_counts_each_pair_of_neighbouring_objects_once():
+    ids = np.array([[[1, 1, 2, 0],    # image 0: 1-2 touch (row 0), 2-3 touch (column 2);
+                     [0, 0, 3, 0],    # 1 and 3 meet only diagonally, 4 is alone
+                     [4, 0, 0, 0]],
+                    [[1, 0, 2, 0],    # image 1: background between every pair
+                     [0, 0, 0, 0],
+                     [3, 0, 4, 4]],
+                    [[1, 2, 3, 4],    # image 2: a row of four, 1-2, 2-3, 3-4, and 1 under 4
+                     [0, 0, 0, 1],
+                     [0, 0, 0, 0]]])
+    assert np.asarray(touching_pairs(jnp.asarray(ids), 5)).tolist() == [2, 0, 4]
+    # an object next to itself is no pair, and background is no object
+    assert int(touching_pairs(jnp.ones((1, 3, 3), jnp.int32), 2)[0]) == 0
+    # another background id: id 0 becomes an object, touching 1, 2 and 3 in image 0 (and 4,
+    # now the background, is no longer counted)
+    assert int(touching_pairs(jnp.asarray(ids[:1]), 5, background=4)[0]) == 5
+    with pytest.raises(ValueError, match=r"\[B, H, W\], got shape \(3, 4\)"):
+        touching_pairs(jnp.asarray(ids[0]), 5)
 
 
 def all_pixel_ari(pred, true):

@@ -406,6 +406,14 @@ def test_the_committed_quick_slate_reproduces_its_recorded_held_out_metrics(tmp_
         np.testing.assert_allclose(got[name], recorded[f"val_{name}"], rtol=1e-4)
     # its FG-ARI of 0.007 comes from one slot holding nearly every object, whole
     assert got["object_purity"] > 0.95 and got["objects_sharing_a_slot"] > 0.95
+    # the frames with no touching objects, counted here pixel by pixel
+    def touching(m):
+        pairs = [(m[:, 1:], m[:, :-1]), (m[1:], m[:-1])]  # horizontal, vertical neighbours
+        return any(bool(np.any((a > 0) & (b > 0) & (a != b))) for a, b in pairs)
+    masks = np.asarray(val.masks)[val.consecutive_pairs()]
+    isolated = [not touching(m) for m in masks]
+    assert 0 < sum(isolated) < len(isolated)
+    assert got["frames_isolated"] == pytest.approx(np.mean(isolated))
 
 
 def test_a_damaged_slate_config_is_named(tmp_path):
