@@ -6,7 +6,8 @@
 
 For each run folder (default: the task's checkpoint of ``--preset``, found by name), runs
 :func:`roca_jax.pretrain.evaluate` on the run's held-out frames (collected first if absent)
-and prints every metric: FG-ARI, ``ocrl_ari`` (the OCRL code's logged ``ari``,
+and prints every metric: FG-ARI (also by the number of touching object pairs in a frame),
+``ocrl_ari`` (the OCRL code's logged ``ari``,
 :func:`roca_jax.fg_ari.ocrl_ari`, which for attention below 1.0 scores only the
 foreground/background split), object purity, objects sharing a slot, slot stability.
 ``--set`` changes how the stored parameters are evaluated (one of :data:`EVAL_FIELDS`), e.g.
@@ -60,7 +61,8 @@ def evaluate_run(run_dir: str, data_root: str, overrides: dict | None = None) ->
     except ValueError as err:  # a value its field does not take
         raise BadOverride(f"--set: {err}") from None
     data = load_val_frames(config, data_root)
-    metrics = evaluate(Pretrainer(config), params, data, 10**9)  # past the temperature schedule
+    # past the temperature schedule
+    metrics = evaluate(Pretrainer(config), params, data, 10**9, by_touching=True)
     return {"run_dir": run_dir, "task": config.task, "val_frames": len(data),
             "overrides": overrides, **metrics}
 
@@ -93,6 +95,9 @@ def main(argv=None) -> dict:
               f"slot {row['objects_sharing_a_slot']:.3f}, slots kept "
               f"{row['slot_stability']:.3f} (random start {row['slot_stability_random']:.3f}) "
               f"over {row['val_frames']} frames", flush=True)
+        print("  by touching object pairs: " + ", ".join(
+            f"{k}: {b['fg_ari']:.3f} ({b['frames']} frames)"
+            for k, b in row["fg_ari_by_touching"].items()), flush=True)
     return write_result({"device": jax.devices()[0].device_kind,
                          "date": datetime.date.today().isoformat(), "rows": rows}, args.out)
 

@@ -406,7 +406,7 @@ def _compiled_eval(trainer: Pretrainer):
 
 
 def evaluate(trainer: Pretrainer, params, data: FrameData, step: int,
-             member: int = 0) -> dict[str, float]:
+             member: int = 0, by_touching: bool = False) -> dict:
     """Held-out metrics over every frame that has a next frame in the same episode (batches
     of ``eval_batch``, the last one padded): means of ``dvae_mse``, ``cross_entropy``,
     ``cross_entropy_other_slots``, ``fg_ari``, ``ocrl_ari``; ``fg_ari_isolated`` (FG-ARI over
@@ -418,7 +418,10 @@ def evaluate(trainer: Pretrainer, params, data: FrameData, step: int,
     ``slot_stability_random`` (objects kept on their slot from t to t + 1 with and without slot
     pre-initialisation, over objects seen in both). ``params`` are one member's (``member``,
     whose Gumbel temperature at ``step`` is used); every member is evaluated with the same
-    noise, by one compiled program."""
+    noise, by one compiled program. With ``by_touching``, also ``fg_ari_by_touching``: for
+    each count of touching object pairs found in a frame (as a string, ``"0"`` up), the
+    number of frames with that count and their mean FG-ARI, to tell merged neighbours
+    apart from other binding failures."""
     c = trainer.config
     if data.masks is None:
         raise DataError(f"the validation frames of {c.task} have no object-id masks")
@@ -442,7 +445,13 @@ def evaluate(trainer: Pretrainer, params, data: FrameData, step: int,
     v = {name: np.concatenate(p) for name, p in parts.items()}
     tracked = max(float(v["tracked"].sum()), 1.0)
     objects = max(float(v["objects"].sum()), 1.0)
-    return {"dvae_mse": float(v["dvae_mse"].mean()),
+    extra = {}
+    if by_touching:
+        extra["fg_ari_by_touching"] = {
+            str(int(k)): {"frames": int(np.sum(v["touching"] == k)),
+                          "fg_ari": _mean_where(v["fg_ari"], v["touching"] == k)}
+            for k in np.unique(v["touching"])}
+    return {**extra, "dvae_mse": float(v["dvae_mse"].mean()),
             "cross_entropy": float(v["cross_entropy"].mean()),
             "cross_entropy_other_slots": float(v["cross_entropy_other_slots"].mean()),
             "fg_ari": float(np.nanmean(v["fg_ari"])),

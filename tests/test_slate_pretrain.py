@@ -399,7 +399,7 @@ def test_the_committed_quick_slate_reproduces_its_recorded_held_out_metrics(tmp_
     assert config.decoder_variant == "v1" and config.conv_group_norm
     val = load_or_collect(config.task, config.val_frames, config.seed, "val", str(tmp_path),
                           val_envs(config), verbose=False)
-    got = evaluate(Pretrainer(config), params, val, 1500)
+    got = evaluate(Pretrainer(config), params, val, 1500, by_touching=True)
     with open(os.path.join(committed, "summary.json")) as f:
         recorded = json.load(f)
     for name in ("dvae_mse", "cross_entropy", "cross_entropy_other_slots", "fg_ari"):
@@ -414,6 +414,18 @@ def test_the_committed_quick_slate_reproduces_its_recorded_held_out_metrics(tmp_
     isolated = [not touching(m) for m in masks]
     assert 0 < sum(isolated) < len(isolated)
     assert got["frames_isolated"] == pytest.approx(np.mean(isolated))
+    # FG-ARI by the number of distinct touching object pairs, counted here pixel by pixel
+    def pairs_touching(m):
+        found = set()
+        for a, b in ((m[:, 1:], m[:, :-1]), (m[1:], m[:-1])):
+            hit = (a > 0) & (b > 0) & (a != b)
+            found |= {(min(x, y), max(x, y)) for x, y in zip(a[hit], b[hit], strict=True)}
+        return len(found)
+    counts = np.array([pairs_touching(m) for m in masks])
+    by = got["fg_ari_by_touching"]
+    assert {k: b["frames"] for k, b in by.items()} == {
+        str(k): int(np.sum(counts == k)) for k in np.unique(counts)}
+    assert len(by) >= 2 and by["0"]["fg_ari"] == got["fg_ari_isolated"]
 
 
 def test_a_damaged_slate_config_is_named(tmp_path):
