@@ -390,31 +390,51 @@ def test_the_committed_object_reaching_slates_serve_their_presets():
     assert export["dtype"] == "float16" and export["params_bytes"] < 20e6
 
 
-def test_the_committed_quick_slate_reproduces_its_recorded_held_out_metrics(tmp_path):
-    """``pretrained/slate/Navigation5x5-quick`` predates the OCRL decoder and conv-block
-    defaults: loaded through its own config it must still compute what it recorded."""
-    repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    committed = os.path.join(repo, "pretrained", "slate", "Navigation5x5-quick")
-    config, params = load_params(committed)
-    assert config.decoder_variant == "v1" and config.conv_group_norm
+def _recorded_metrics_hold(folder, tmp_path, step):
+    """Evaluate the SLATE in ``folder`` on its own held-out frames (collected into
+    ``tmp_path``), check the numbers its ``summary.json`` recorded, and return the metrics
+    with the frames' object-id masks."""
+    config, params = load_params(folder)
     val = load_or_collect(config.task, config.val_frames, config.seed, "val", str(tmp_path),
                           val_envs(config), verbose=False)
-    got = evaluate(Pretrainer(config), params, val, 1500, by_touching=True)
-    with open(os.path.join(committed, "summary.json")) as f:
+    got = evaluate(Pretrainer(config), params, val, step, by_touching=True)
+    with open(os.path.join(folder, "summary.json")) as f:
         recorded = json.load(f)
     for name in ("dvae_mse", "cross_entropy", "cross_entropy_other_slots", "fg_ari"):
         np.testing.assert_allclose(got[name], recorded[f"val_{name}"], rtol=1e-4)
+    return config, got, np.asarray(val.masks)[val.consecutive_pairs()]
+
+
+def test_a_slate_saved_before_the_ocrl_layers_still_computes_what_it_recorded(tmp_path):
+    """``tests/data/slate_navigation5x5_quick_v1`` (the committed quick SLATE until
+    2026-12-21) predates the OCRL decoder and conv-block defaults: loaded through its own config it
+    must still compute what it recorded."""
+    here = os.path.dirname(os.path.abspath(__file__))
+    config, got, _ = _recorded_metrics_hold(
+        os.path.join(here, "data", "slate_navigation5x5_quick_v1"), tmp_path, 1500)
+    assert config.decoder_variant == "v1" and config.conv_group_norm
     # its FG-ARI of 0.007 comes from one slot holding nearly every object, whole
     assert got["object_purity"] > 0.95 and got["objects_sharing_a_slot"] > 0.95
-    # the frames with no touching objects, counted here pixel by pixel
+
+
+def test_the_committed_quick_slate_binds_and_reproduces_its_recorded_metrics(tmp_path):
+    """``pretrained/slate/Navigation5x5-quick`` (40k CPU steps) binds most objects, and its
+    FG-ARI split by touching object pairs matches pair counts made here pixel by pixel."""
+    repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    committed = os.path.join(repo, "pretrained", "slate", "Navigation5x5-quick")
+    config, got, masks = _recorded_metrics_hold(committed, tmp_path, 10**9)
+    assert config.steps == 40_000 and config.decoder_variant == "ocrl"
+    assert got["fg_ari"] > 0.6 and got["objects_sharing_a_slot"] < 0.5
+    assert got["slot_stability"] > got["slot_stability_random"] + 0.4
+
     def touching(m):
         pairs = [(m[:, 1:], m[:, :-1]), (m[1:], m[:-1])]  # horizontal, vertical neighbours
         return any(bool(np.any((a > 0) & (b > 0) & (a != b))) for a, b in pairs)
-    masks = np.asarray(val.masks)[val.consecutive_pairs()]
     isolated = [not touching(m) for m in masks]
     assert 0 < sum(isolated) < len(isolated)
     assert got["frames_isolated"] == pytest.approx(np.mean(isolated))
-    # FG-ARI by the number of distinct touching object pairs, counted here pixel by pixel
+
+    # FG-ARI by the number of distinct touching object pairs
     def pairs_touching(m):
         found = set()
         for a, b in ((m[:, 1:], m[:, :-1]), (m[1:], m[:-1])):
@@ -425,7 +445,9 @@ def test_the_committed_quick_slate_reproduces_its_recorded_held_out_metrics(tmp_
     by = got["fg_ari_by_touching"]
     assert {k: b["frames"] for k, b in by.items()} == {
         str(k): int(np.sum(counts == k)) for k in np.unique(counts)}
-    assert len(by) >= 2 and by["0"]["fg_ari"] == got["fg_ari_isolated"]
+    assert len(by) >= 3 and by["0"]["fg_ari"] == got["fg_ari_isolated"]
+    # this encoder merges touching neighbours: frames with none score best
+    assert by["0"]["fg_ari"] > by["2"]["fg_ari"] + 0.1
 
 
 def test_a_damaged_slate_config_is_named(tmp_path):
