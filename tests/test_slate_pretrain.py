@@ -407,8 +407,8 @@ def _recorded_metrics_hold(folder, tmp_path, step):
 
 def test_a_slate_saved_before_the_ocrl_layers_still_computes_what_it_recorded(tmp_path):
     """``tests/data/slate_navigation5x5_quick_v1`` (the committed quick SLATE until
-    2026-12-21) predates the OCRL decoder and conv-block defaults: loaded through its own config it
-    must still compute what it recorded."""
+    2026-12-21) predates the OCRL decoder and conv-block defaults: loaded through its own
+    config it must still compute what it recorded."""
     here = os.path.dirname(os.path.abspath(__file__))
     config, got, _ = _recorded_metrics_hold(
         os.path.join(here, "data", "slate_navigation5x5_quick_v1"), tmp_path, 1500)
