@@ -94,7 +94,8 @@ def main(argv=None) -> dict:
               f"{row['ocrl_ari']:.4f}, object purity {row['object_purity']:.3f}, sharing a "
               f"slot {row['objects_sharing_a_slot']:.3f}, slots kept "
               f"{row['slot_stability']:.3f} (random start {row['slot_stability_random']:.3f}) "
-              f"over {row['val_frames']} frames", flush=True)
+              f"over the {sum(b['frames'] for b in row['fg_ari_by_touching'].values())} of "
+              f"{row['val_frames']} held-out frames that have a next frame", flush=True)
         print("  by touching object pairs: " + ", ".join(
             f"{k}: {b['fg_ari']:.3f} ({b['frames']} frames)"
             for k, b in row["fg_ari_by_touching"].items()), flush=True)

@@ -414,14 +414,13 @@ def evaluate(trainer: Pretrainer, params, data: FrameData, step: int,
     every frame has touching objects) and ``frames_isolated`` (their fraction);
     ``object_purity`` and ``objects_sharing_a_slot`` (:func:`~roca_jax.fg_ari.object_binding`:
     objects split over slots, objects merged on one, over every object present);
-    ``slot_stability`` and
-    ``slot_stability_random`` (objects kept on their slot from t to t + 1 with and without slot
-    pre-initialisation, over objects seen in both). ``params`` are one member's (``member``,
-    whose Gumbel temperature at ``step`` is used); every member is evaluated with the same
-    noise, by one compiled program. With ``by_touching``, also ``fg_ari_by_touching``: for
-    each count of touching object pairs found in a frame (as a string, ``"0"`` up), the
-    number of frames with that count and their mean FG-ARI, to tell merged neighbours
-    apart from other binding failures."""
+    ``slot_stability`` and ``slot_stability_random`` (objects kept on their slot from t to
+    t + 1 with and without slot pre-initialisation, over objects seen in both). ``params``
+    are one member's (``member``, whose Gumbel temperature at ``step`` is used); every
+    member is evaluated with the same noise, by one compiled program. With
+    ``by_touching``, also ``fg_ari_by_touching``: for each count of touching object pairs
+    found in a frame (as a string, ``"0"`` up), the number of frames with that count and
+    their mean FG-ARI, to tell merged neighbours apart from other binding failures."""
     c = trainer.config
     if data.masks is None:
         raise DataError(f"the validation frames of {c.task} have no object-id masks")

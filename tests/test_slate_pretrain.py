@@ -280,7 +280,7 @@ def test_slot_stability_by_pre_initialised_iterations(runs, tmp_path, capsys):
     assert "--iterations [0]: each count must be at least 1" in capsys.readouterr().err
 
 
-def test_evaluate_slate_reports_the_run_s_own_held_out_metrics(runs, tmp_path):
+def test_evaluate_slate_reports_the_run_s_own_held_out_metrics(runs, tmp_path, capsys):
     from experiments.evaluate_slate import main as evaluate_slate
 
     tmp = runs[0]
@@ -292,6 +292,11 @@ def test_evaluate_slate_reports_the_run_s_own_held_out_metrics(runs, tmp_path):
     assert row["slot_stability"] == pytest.approx(summary["val_slot_stability"], abs=1e-6)
     assert -1.0 <= row["ocrl_ari"] <= 1.0 and row["val_frames"] > 0
     assert json.load(open(tmp_path / "e.json"))["rows"][0]["ocrl_ari"] == row["ocrl_ari"]
+    # the metrics cover the frames that have a next frame, fewer than the held-out frames
+    scored = sum(b["frames"] for b in row["fg_ari_by_touching"].values())
+    assert 0 < scored < row["val_frames"]
+    assert (f"over the {scored} of {row['val_frames']} held-out frames that have a next frame"
+            in capsys.readouterr().out)
 
 
 def test_evaluate_slate_set_changes_how_the_parameters_run(runs, tmp_path, capsys):
