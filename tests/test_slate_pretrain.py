@@ -432,21 +432,18 @@ def test_the_committed_quick_slate_binds_and_reproduces_its_recorded_metrics(tmp
     assert got["fg_ari"] > 0.6 and got["objects_sharing_a_slot"] < 0.5
     assert got["slot_stability"] > got["slot_stability_random"] + 0.4
 
-    def touching(m):
-        pairs = [(m[:, 1:], m[:, :-1]), (m[1:], m[:-1])]  # horizontal, vertical neighbours
-        return any(bool(np.any((a > 0) & (b > 0) & (a != b))) for a, b in pairs)
-    isolated = [not touching(m) for m in masks]
-    assert 0 < sum(isolated) < len(isolated)
-    assert got["frames_isolated"] == pytest.approx(np.mean(isolated))
-
-    # FG-ARI by the number of distinct touching object pairs
-    def pairs_touching(m):
+    def pairs_touching(m):  # distinct object pairs that are horizontal or vertical neighbours
         found = set()
         for a, b in ((m[:, 1:], m[:, :-1]), (m[1:], m[:-1])):
             hit = (a > 0) & (b > 0) & (a != b)
             found |= {(min(x, y), max(x, y)) for x, y in zip(a[hit], b[hit], strict=True)}
         return len(found)
     counts = np.array([pairs_touching(m) for m in masks])
+    isolated = counts == 0
+    assert 0 < sum(isolated) < len(isolated)
+    assert got["frames_isolated"] == pytest.approx(np.mean(isolated))
+
+    # FG-ARI by the number of distinct touching object pairs
     by = got["fg_ari_by_touching"]
     assert {k: b["frames"] for k, b in by.items()} == {
         str(k): int(np.sum(counts == k)) for k in np.unique(counts)}
