@@ -37,7 +37,8 @@ from roca_jax.pretrain import (
 
 #: The SlateConfig fields ``--set`` may change: how the parameters are run and on which
 #: frames, not what they are.
-EVAL_FIELDS = ("conv_dtype", "preinit_iterations", "val_frames", "eval_batch")
+EVAL_FIELDS = ("conv_dtype", "preinit_iterations", "num_iterations", "num_slots", "val_frames",
+               "eval_batch")
 
 
 class BadOverride(ValueError):

@@ -301,8 +301,10 @@ def test_evaluate_slate_reports_the_run_s_own_held_out_metrics(runs, tmp_path, c
 
 def test_evaluate_slate_set_changes_how_the_parameters_run(runs, tmp_path, capsys):
     """``--set conv_dtype=bfloat16`` runs the same parameters with bfloat16 convolutions: the
-    reconstruction error moves a little, not much; a field that would change the model is
-    refused by name before anything loads."""
+    reconstruction error moves a little, not much. ``num_iterations`` and ``num_slots`` run
+    the same parameters for more slot-attention rounds or with more slots (their shapes do
+    not depend on either); a field that would change the parameters is refused by name
+    before anything loads."""
     from experiments.evaluate_slate import main as evaluate_slate
 
     tmp = runs[0]
@@ -313,10 +315,16 @@ def test_evaluate_slate_set_changes_how_the_parameters_run(runs, tmp_path, capsy
     assert bf16["dvae_mse"] != f32["dvae_mse"]
     assert bf16["dvae_mse"] == pytest.approx(f32["dvae_mse"], rel=0.05)
     assert bf16["val_frames"] == f32["val_frames"]
+    (more,) = evaluate_slate(args + ["--set", "num_iterations=4", "--set", "num_slots=5"])["rows"]
+    assert more["overrides"] == {"num_iterations": 4, "num_slots": 5}
+    # the decoder reads five slots after four rounds: another cross-entropy, same dVAE
+    assert more["cross_entropy"] != f32["cross_entropy"]
+    assert more["dvae_mse"] == f32["dvae_mse"]
+    capsys.readouterr()
     with pytest.raises(SystemExit):
-        evaluate_slate(args + ["--set", "num_slots=3"])
-    assert ("--set num_slots: evaluation may change only conv_dtype, preinit_iterations, "
-            "val_frames, eval_batch") in capsys.readouterr().err
+        evaluate_slate(args + ["--set", "slot_size=8"])
+    assert ("--set slot_size: evaluation may change only conv_dtype, preinit_iterations, "
+            "num_iterations, num_slots, val_frames, eval_batch") in capsys.readouterr().err
 
 
 def test_export_writes_float16_parameters_that_load_as_float32(runs, tmp_path, capsys):
