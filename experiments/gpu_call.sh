@@ -18,6 +18,10 @@
 #             vmapped seeds from PIX_SEED (see pixel_run below), bf16
 #             matmuls and replay, NAVPIX_STEPS (default 400k; buffer as large) per seed, checkpointed every 10 evaluations and at the time limit
 #             (resumes on a warm machine); metrics, config and log come back
+#   STATE=0   issue 6's temperature question, before the pixel runs: ROCA:state on
+#             Navigation5x5, paper preset, 3 vmapped seeds, bf16, STATE_STEPS (default 200k)
+#             per seed, with STATE_SET (e.g. "--set bootstrap_truncation=false"), in
+#             ../nav_state (not resumed: about 4 min on an H100); metrics, config, log back
 #   ORPIX=0   issue 6: ROCA from pixels on Object Reaching (VOYC), paper preset, 3 vmapped
 #             seeds, bf16 matmuls and replay, ORPIX_STEPS (default 1M, the paper's budget) per
 #             seed, the same checkpointing as NAVPIX (carry .whl_mujoco too)
@@ -125,6 +129,12 @@ pixel_run() {
   mkdir -p $OUT/$N; ls -la $R | tee $OUT/$N/ls.txt
   for f in metrics.jsonl config.json eval_curve.png; do [ -f $R/$f ] && cp $R/$f $OUT/$N/; done
 }
+if [ "${STATE:-0}" = 1 ] && [ $(left) -gt 150 ]; then
+  R=../nav_state; rm -rf $R; TL=$(( $(left) - 40 ))
+  st "navigation5x5 state ${STATE_SET:-}, time-limit $TL"
+  timeout $(( $(left) - 15 )) python3 -m roca_jax.train --task navigation5x5 --obs state --preset paper --seeds 3 --steps ${STATE_STEPS:-200000} --set buffer_size=${STATE_STEPS:-200000} --set compute_dtype=bfloat16 ${STATE_SET:-} --run-dir $R --time-limit $TL 2>&1 | tee $OUT/nav_state.txt | grep -v "^\s*$" | tail -12
+  mkdir -p $OUT/nav_state; for f in metrics.jsonl config.json eval_curve.png; do [ -f $R/$f ] && cp $R/$f $OUT/nav_state/; done
+fi
 if [ "${NAVPIX:-1}" = 1 ] && [ $(left) -gt 300 ]; then
   pixel_run nav_pixels navigation5x5 ${NAVPIX_STEPS:-400000}
 fi

@@ -166,6 +166,12 @@ class TrainConfig:
     shared_world_model: bool = static(True)
     #: Matmul precision of every network ("float32" or "bfloat16"; params stay float32).
     compute_dtype: Literal["float32", "bfloat16"] = static("float32")
+    #: True: a step cut by the time limit (truncated, not terminated) is stored with
+    #: ``terminated=0``, so its target bootstraps from the final observation. False: it is
+    #: stored as terminal, as SAC codes that store ``done = terminated or truncated`` do. The
+    #: paper does not say which it used; False bounds what living on is worth to a policy
+    #: whose entropy bonus outweighs the step reward (experiments/results/NOTES.md).
+    bootstrap_truncation: bool = static(True)
     # ------------------------------------------------------------- vmappable
     gamma: float = 0.99
     tau: float = 0.005

@@ -51,13 +51,13 @@ critics that predict Q directly) and :meth:`Trainer.policy_params` / :meth:`Trai
 parameters (and C-SWM's BatchNorm averages, ``TrainState.extra``) are part of the train state,
 so checkpoints and ``--resume`` carry them.
 
-Episode ends: a termination stores ``terminated=1`` (no bootstrap); a truncation stores 0 and the
-*final* observation's slots as ``next_obs`` (from ``info["final_state"]`` /
-``info["final_observation"]``), so it bootstraps from the real last observation and the world
-model never pairs a state with the next episode's. In slots mode the final frame's slots are
-pre-initialised from the previous step's too, and the next episode's first frame is encoded
-separately from fresh slots (only for the environments whose episode ended:
-:meth:`Trainer.first_slots`).
+Episode ends: a termination stores ``terminated=1`` (no bootstrap); a truncation stores 0 (1
+with ``bootstrap_truncation=False``) and the *final* observation's slots as ``next_obs`` (from
+``info["final_state"]`` / ``info["final_observation"]``), so it bootstraps from the real last
+observation and the world model never pairs a state with the next episode's. In slots mode
+the final frame's slots are pre-initialised from the previous step's too, and the next
+episode's first frame is encoded separately from fresh slots (only for the environments whose
+episode ended: :meth:`Trainer.first_slots`).
 
 Actions: discrete tasks sample the categorical policy (greedy evaluation: its most probable
 action); continuous tasks (Object Reaching) the tanh-squashed Gaussian (greedy evaluation:
@@ -505,7 +505,8 @@ class Trainer:
             action=self._action_for_storage(actions),
             reward=reward,
             next_obs=final_slots,
-            terminated=terminated.astype(jnp.float32),
+            terminated=(terminated if self.config.bootstrap_truncation
+                        else terminated | truncated).astype(jnp.float32),
         )
         if self.config.store_frames:
             transition = FrameTransition(transition, runner.frames, info["final_observation"])

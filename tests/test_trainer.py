@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import envs
 from roca_jax.config import TrainConfig, make_config, stack_configs
 from roca_jax.trainer import make_train, polyak
 
@@ -91,6 +92,32 @@ def test_replay_holds_final_slots_of_finished_episodes(trainer):
     # Within an episode, next slots differ from current ones by at most one cell of one object.
     moved = np.abs(nxt[live][:, :, :2] - obs[live][:, :, :2]).sum(axis=(1, 2))
     assert (moved <= 0.5 + 1e-6).all()
+
+
+def test_truncations_bootstrap_unless_configured_as_terminal(trainer):
+    """Episodes of 3 steps: with ``bootstrap_truncation=False`` the steps the time limit cut
+    are stored as terminal; by default only the real terminations are, and the rest of the
+    prefill (same key, same random actions) is the same either way."""
+    env = envs.make("Navigation3x3", max_steps=3)
+    data = {}
+    for flag in (True, False):
+        t = make_train(trainer.config.replace(bootstrap_truncation=flag), env=env)
+        runner = jax.jit(t.init)(jax.random.key(1), t.config)
+        data[flag] = jax.tree.map(np.asarray, runner.buffer.data)
+    n, size = trainer.config.num_envs, trainer.config.prefill_iters * trainer.config.num_envs
+    term = data[True].terminated[:size].reshape(-1, n)  # [prefill step, env]
+    # Each environment's episode step: the time limit cuts the third unless it terminated.
+    length = np.zeros(n, int)
+    cut = np.zeros_like(term, bool)
+    for i in range(len(term)):
+        length += 1
+        cut[i] = (length == 3) & (term[i] == 0)
+        length[(term[i] == 1) | (length == 3)] = 0
+    assert cut.sum() >= 2
+    np.testing.assert_array_equal(data[False].terminated[:size].reshape(-1, n),
+                                  (term == 1) | cut)
+    for name in ("obs", "action", "reward", "next_obs"):
+        np.testing.assert_array_equal(getattr(data[False], name), getattr(data[True], name))
 
 
 def test_bfloat16_replay_halves_the_slots_and_samples_float32(trainer):
