@@ -4,15 +4,19 @@ folder): most of the suite's time is XLA compiling the same tiny training progra
 tests, and a cached program is read back instead of compiled again. Subprocesses inherit the
 setting through the environment. Delete the folder to time a cold run.
 
-XLA:CPU also compiles at backend optimisation level 0 and skips LLVM's expensive passes
-(``_FAST_COMPILE``, appended to ``XLA_FLAGS``): a clean checkout compiles everything once, and
-that is most of CI's time (the suite took 9 min instead of 14 on the 2-core machine). At level
-0 one program, the continuous-action train step of ``tests/test_pixels.py``, computes NaN
-where levels 1 and 2 agree on finite numbers; that test compiles it at the default level."""
+XLA:CPU also compiles at backend optimisation level 0, skips LLVM's expensive passes and
+emits fusions the older way rather than through its MLIR fusion emitters (``_FAST_COMPILE``,
+appended to ``XLA_FLAGS``): a clean checkout compiles everything once, and that is most of
+CI's time (the suite took 9 min instead of 14 on the 2-core machine with the first two flags;
+the third halves the compile time of the ALGOs' updates again, 26 s -> 14 s for four of them,
+with the same losses). At level 0 one program, the continuous-action train step of
+``tests/test_pixels.py``, computes NaN where levels 1 and 2 agree on finite numbers; that test
+compiles it at the default level."""
 
 import os
 
-_FAST_COMPILE = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+_FAST_COMPILE = ("--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+                 " --xla_cpu_use_fusion_emitters=false")
 if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_FAST_COMPILE}".strip()
 

@@ -32,9 +32,11 @@ def test_quick_preset_solves_navigation3x3_and_stays_solved():
     trainer = make_train(config)
     seeds = 2
     keys = jax.vmap(jax.random.key)(np.arange(seeds))
-    # Compiled with XLA:CPU's default optimisation (tests/conftest.py lowers it for the fast
-    # tests, whose programs run for moments; this one runs for minutes).
-    full = {"xla_backend_optimization_level": 2, "xla_llvm_disable_expensive_passes": False}
+    # Compiled as a user's run is, with XLA:CPU's defaults (tests/conftest.py trades them for
+    # compile time in the fast tests, whose programs run for moments; this one runs for
+    # minutes).
+    full = {"xla_backend_optimization_level": 2, "xla_llvm_disable_expensive_passes": False,
+            "xla_cpu_use_fusion_emitters": True}
     train = jax.jit(jax.vmap(trainer.train), compiler_options=full)
     _, metrics = train(keys, stack_configs([trainer.config] * seeds))
     curve = np.asarray(metrics["eval_return"]).mean(axis=0)  # mean over seeds, per evaluation

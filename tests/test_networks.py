@@ -192,7 +192,10 @@ def test_tanh_gaussian_log_prob_is_stable_when_tanh_saturates():
     mean = jnp.full((1, 2), 10.0)
     log_std = jnp.full((1, 2), LOG_STD_MIN)
     _, log_prob = sample_tanh_gaussian(mean, log_std, jax.random.key(10))
-    assert not np.isfinite(float(jnp.sum(jnp.log(1.0 - jnp.tanh(mean) ** 2))))
+    # (numpy's float32 tanh: XLA:CPU's approximation, with the test suite's fast-compile
+    # flags, can round tanh(10) to 0.9999998 instead)
+    with np.errstate(divide="ignore"):
+        assert not np.isfinite(np.log(1.0 - np.tanh(np.float32(10.0)) ** 2))
     # std = e^-20 puts u within 1e-8 of the mean, so only the Gaussian's eps^2 term is random.
     eps = np.asarray(jax.random.normal(jax.random.key(10), (1, 2)), np.float64)
     expected = np.sum(
