@@ -135,11 +135,13 @@ if [ "${STATE:-0}" = 1 ] && [ $(left) -gt 150 ]; then
   timeout $(( $(left) - 15 )) python3 -m roca_jax.train --task navigation5x5 --obs state --preset paper --seeds 3 --steps ${STATE_STEPS:-200000} --set buffer_size=${STATE_STEPS:-200000} --set compute_dtype=bfloat16 ${STATE_SET:-} --run-dir $R --time-limit $TL 2>&1 | tee $OUT/nav_state.txt | grep -v "^\s*$" | tail -12
   mkdir -p $OUT/nav_state; for f in metrics.jsonl config.json eval_curve.png; do [ -f $R/$f ] && cp $R/$f $OUT/nav_state/; done
 fi
-if [ "${NAVPIX:-1}" = 1 ] && [ $(left) -gt 300 ]; then
-  pixel_run nav_pixels navigation5x5 ${NAVPIX_STEPS:-400000}
+if [ "${NAVPIX:-1}" = 1 ]; then
+  if [ $(left) -gt 300 ]; then pixel_run nav_pixels navigation5x5 ${NAVPIX_STEPS:-400000}
+  else st "no time for the Navigation5x5 pixel run: it needs more than 300 s left"; fi
 fi
-if [ "${ORPIX:-0}" = 1 ] && [ $(left) -gt 300 ]; then
-  pixel_run or_pixels object_reaching ${ORPIX_STEPS:-1000000}
+if [ "${ORPIX:-0}" = 1 ]; then
+  if [ $(left) -gt 300 ]; then pixel_run or_pixels object_reaching ${ORPIX_STEPS:-1000000}
+  else st "no time for the Object Reaching pixel run: it needs more than 300 s left"; fi
 fi
 for a in ${ABL_ALGOS:-}; do
   [ $(left) -gt 300 ] || { st "no time for ablation $a"; break; }
