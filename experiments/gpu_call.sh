@@ -115,37 +115,37 @@ if [ "${NAVS:-0}" = 1 ]; then
     short_slate slate_navs_${v//[=,]/_} navigation5x5 75 $SETS
   done
 fi
+# bring_back RUN_DIR NAME: a training run's metrics, config and curve into $OUT/NAME
+bring_back() {
+  mkdir -p $OUT/$2
+  for f in metrics.jsonl config.json eval_curve.png; do [ -f $1/$f ] && cp $1/$f $OUT/$2/; done
+}
 # pixel_run NAME TASK STEPS [ARGS...]: ROCA (or ARGS' --algo) from pixels, paper preset,
 # PIX_SEEDS (default 3) vmapped seeds, bf16 matmuls and replay, STEPS per seed (buffer as
 # large), in ../NAME, resumed when it has checkpoints; PIX_SEED=S starts at seed S, in
 # ../NAME_sS (one-seed runs merge into one curve with experiments/merge_seed_runs.py);
-# PIXEL_SET adds options to every run, e.g. PIXEL_SET="--set slate_conv_dtype=bfloat16"
+# PIXEL_SET adds options to every run, e.g. PIXEL_SET="--set slate_conv_dtype=bfloat16".
+# With 300 s or less left it runs nothing, says so and returns 1.
 pixel_run() {
   local N=$1${PIX_SEED:+_s$PIX_SEED} T=$2 S=$3; shift 3
+  [ $(left) -gt 300 ] || { st "no time for $N ($T from pixels${*:+ $*}): it needs more than 300 s left"; return 1; }
   local R=../$N TL=$(( $(left) - 60 )) RES="" SEEDS="--seeds ${PIX_SEEDS:-3} ${PIX_SEED:+--seed $PIX_SEED}"
   if [ -d $R/checkpoints ]; then RES="--resume"; else rm -rf $R; fi
   st "$T from pixels $*, $SEEDS $RES, time-limit $TL"
   timeout $(( $(left) - 15 )) python3 -m roca_jax.train --task $T --preset paper $SEEDS $RES --steps $S --set buffer_size=$S --set compute_dtype=bfloat16 --set replay_dtype=bfloat16 ${PIXEL_SET:-} "$@" --run-dir $R --time-limit $TL --checkpoint-every 10 2>&1 | tee $OUT/${N}_$(date +%H%M).txt | grep -v "^\s*$" | tail -20
   mkdir -p $OUT/$N; ls -la $R | tee $OUT/$N/ls.txt
-  for f in metrics.jsonl config.json eval_curve.png; do [ -f $R/$f ] && cp $R/$f $OUT/$N/; done
+  bring_back $R $N
 }
 if [ "${STATE:-0}" = 1 ] && [ $(left) -gt 150 ]; then
   R=../nav_state; rm -rf $R; TL=$(( $(left) - 40 ))
   st "navigation5x5 state ${STATE_SET:-}, time-limit $TL"
   timeout $(( $(left) - 15 )) python3 -m roca_jax.train --task navigation5x5 --obs state --preset paper --seeds 3 --steps ${STATE_STEPS:-200000} --set buffer_size=${STATE_STEPS:-200000} --set compute_dtype=bfloat16 ${STATE_SET:-} --run-dir $R --time-limit $TL 2>&1 | tee $OUT/nav_state.txt | grep -v "^\s*$" | tail -12
-  mkdir -p $OUT/nav_state; for f in metrics.jsonl config.json eval_curve.png; do [ -f $R/$f ] && cp $R/$f $OUT/nav_state/; done
+  bring_back $R nav_state
 fi
-if [ "${NAVPIX:-1}" = 1 ]; then
-  if [ $(left) -gt 300 ]; then pixel_run nav_pixels navigation5x5 ${NAVPIX_STEPS:-400000}
-  else st "no time for the Navigation5x5 pixel run: it needs more than 300 s left"; fi
-fi
-if [ "${ORPIX:-0}" = 1 ]; then
-  if [ $(left) -gt 300 ]; then pixel_run or_pixels object_reaching ${ORPIX_STEPS:-1000000}
-  else st "no time for the Object Reaching pixel run: it needs more than 300 s left"; fi
-fi
+[ "${NAVPIX:-1}" = 1 ] && pixel_run nav_pixels navigation5x5 ${NAVPIX_STEPS:-400000}
+[ "${ORPIX:-0}" = 1 ] && pixel_run or_pixels object_reaching ${ORPIX_STEPS:-1000000}
 for a in ${ABL_ALGOS:-}; do
-  [ $(left) -gt 300 ] || { st "no time for ablation $a"; break; }
-  pixel_run abl_$a navigation5x5 ${ABL_STEPS:-300000} --algo $a
+  pixel_run abl_$a navigation5x5 ${ABL_STEPS:-300000} --algo $a || break
 done
 if [ "${PROFILE:-1}" = 1 ] && [ $(left) -gt 200 ]; then
   for nd in "" $( [ "${PROFILE_ND:-1}" = 1 ] && echo --nondeterministic ); do
