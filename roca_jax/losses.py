@@ -235,6 +235,11 @@ def world_model_loss(
     and D features, then averaged over the batch; the reward term is averaged over the batch.
     With stacked world models (``shared_world_model=False``) the two models' losses, and their
     metrics, are summed: each model's gradient is then exactly that of its own loss.
+
+    Metric ``transition_copy_loss``: the transition term of a model that predicts no change
+    (``dz = 0``), in the same units (times two with stacked models), so that
+    ``transition_loss / transition_copy_loss`` says how much of the slots' change the model
+    predicts (1: none of it). It does not enter the loss.
     """
 
     def single(params):
@@ -248,7 +253,10 @@ def world_model_loss(
         else jax.tree_util.tree_map(jnp.sum, jax.vmap(single)(wm_params))
     )
     loss = beta_t * transition + beta_r * reward
-    return loss, {"transition_loss": transition, "reward_loss": reward}
+    change = jnp.asarray(batch.next_obs, jnp.float32) - jnp.asarray(batch.obs, jnp.float32)
+    copy = jnp.mean(jnp.sum(jnp.square(change), axis=(-2, -1))) * (1 if shared_world_model else 2)
+    return loss, {"transition_loss": transition, "reward_loss": reward,
+                  "transition_copy_loss": jax.lax.stop_gradient(copy)}
 
 
 def critic_loss(

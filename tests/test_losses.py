@@ -184,6 +184,8 @@ def test_world_model_loss_closed_form(constant_discrete):
     (loss, metrics), _ = _wm(wm, batch, DISCRETE, beta_t=2.0, beta_r=0.5)
     # Each slot is off by (0.1, -0.2, -0.2): 0.09 per slot, summed over K = 3 slots.
     np.testing.assert_allclose(metrics["transition_loss"], 0.27, rtol=1e-5)
+    # Predicting no change misses (0, 0, 0.5) per slot: 0.25 per slot, 0.75 over K = 3.
+    np.testing.assert_allclose(metrics["transition_copy_loss"], 0.75, rtol=1e-6)
     # R = 0.5 against rewards (1, 0, -1, 0.5): (0.25 + 0.25 + 2.25 + 0) / 4.
     np.testing.assert_allclose(metrics["reward_loss"], 0.6875, rtol=1e-6)
     np.testing.assert_allclose(loss, 2.0 * 0.27 + 0.5 * 0.6875, rtol=1e-5)
@@ -379,9 +381,8 @@ def test_prototype_with_identical_world_models_matches_shared():
     (shared, shared_metrics), _ = _wm(wm, batch, DISCRETE)
     (proto, proto_metrics), proto_grads = _wm(stacked, batch, DISCRETE, False)
     np.testing.assert_allclose(proto, 2.0 * shared, rtol=1e-5)
-    np.testing.assert_allclose(
-        proto_metrics["reward_loss"], 2.0 * shared_metrics["reward_loss"], rtol=1e-5
-    )
+    for name in ("reward_loss", "transition_copy_loss"):
+        np.testing.assert_allclose(proto_metrics[name], 2.0 * shared_metrics[name], rtol=1e-5)
     # Each stacked world model gets the gradient of its own loss, equal to the shared one's.
     _, shared_grads = _wm(wm, batch, DISCRETE)
     for i in range(2):
