@@ -1,0 +1,224 @@
+"""How the observations a world model must predict change from step to step, and how much
+of that change ROCA's transition model can learn, under the uniform random policy:
+
+    python -m experiments.slot_dynamics [--task navigation5x5] [--preset paper]
+        [--obs slots|state] [--steps 4096] [--fit-steps 0] [--set FIELD=VALUE ...]
+        [--seed 0] [--out experiments/results/slot_dynamics_<task>_<obs>.json]
+
+The trainer's own prefill (``Trainer.init``: ``num_envs`` environments, the random policy,
+slots chained from step to step as in training) collects ``--steps`` transitions. For each
+it measures the change ``||z' - z||^2`` summed over slots and features, the transition loss
+of a model that predicts no change (the trainer's ``transition_copy_loss``), split into
+
+- *static* steps, where the frame did not change (a move into a wall or another object; with
+  ``--obs state``, where the object vectors did not): any change of the slots there is the
+  encoder's, not the world's, and no transition model can predict it from ``(z, a)`` alone
+  except as a function of ``z``;
+- *moving* steps, with the share of the change that falls in the one slot that changed most
+  (1.0 when one slot carries the moved object and the others stay put).
+
+With ``--fit-steps N`` it then trains a fresh world model of the preset's sizes on 90% of the
+transitions with ROCA's ``J_WM`` (``losses.world_model_loss``, the trainer's optimiser and
+learning rate, ``batch_size`` rows per step) and reports the held-out transition and reward
+losses against the copy baseline ten times along the way: the fraction of the slots' change
+the model learns to predict.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from experiments.common import write_result
+from roca_jax.cli import parse_overrides
+from roca_jax.config import make_config
+from roca_jax.losses import Transition, action_vector, init_params, predict, world_model_loss
+from roca_jax.trainer import make_train
+
+
+def collect(args):
+    """The prefilled buffer's transitions as numpy arrays, and the trainer."""
+    config = make_config(args.task, args.preset, obs_mode=args.obs, prefill_steps=args.steps,
+                         buffer_size=args.steps, store_frames=args.obs == "slots",
+                         **args.overrides)
+    config = config.replace(buffer_size=config.prefill_iters * config.num_envs)
+    trainer = make_train(config)
+    runner = jax.jit(trainer.init)(jax.random.key(args.seed), config)
+    data = jax.device_get(runner.buffer.data)
+    if args.obs == "slots":
+        frames, next_frames, tr = data.frames, data.next_frames, data.transition
+        static = np.all(frames == next_frames, axis=(1, 2, 3))
+    else:
+        tr = data
+        static = np.all(tr.obs == tr.next_obs, axis=(1, 2))
+    out = dict(obs=np.asarray(tr.obs, np.float32), next_obs=np.asarray(tr.next_obs, np.float32),
+               action=np.asarray(tr.action), reward=np.asarray(tr.reward, np.float32),
+               terminated=np.asarray(tr.terminated, np.float32), static=static)
+    if args.obs == "slots":
+        out["frames"] = np.asarray(frames)
+    return trainer, config, out
+
+
+def repeat_encoding(trainer, d, repeats: int, rows: int = 64) -> list[float]:
+    """Slots mode: the first ``rows`` stored frames encoded again and again, each time from
+    the slots of the time before (as a static step does), starting from their stored slots;
+    the mean change ``||z_(n+1) - z_n||^2`` of each re-encoding. It falls to 0 where slot
+    attention has a fixed point on an unchanged frame."""
+    frames, z = jnp.asarray(d["frames"][:rows]), jnp.asarray(d["obs"][:rows])
+    encode = jax.jit(trainer.encode_frames)
+    out = []
+    for _ in range(repeats):
+        new = encode(frames, z)
+        out.append(float(jnp.mean(jnp.sum(jnp.square(new - z), axis=(-2, -1)))))
+        z = new
+    return out
+
+
+def change_stats(d) -> dict:
+    change = d["next_obs"] - d["obs"]
+    per_slot = np.sum(np.square(change), axis=-1)  # [N, K]
+    total = per_slot.sum(-1)
+    static, moving = d["static"], ~d["static"]
+    share = per_slot.max(-1) / np.maximum(total, 1e-12)
+    scale = np.sum(np.square(d["obs"]), axis=(1, 2))
+    spread = np.sum(np.var(d["obs"], axis=0))
+    return {
+        "transitions": int(len(total)),
+        "static_fraction": float(static.mean()),
+        "copy_loss": float(total.mean()),
+        "copy_loss_static": float(total[static].mean()) if static.any() else None,
+        "copy_loss_moving": float(total[moving].mean()) if moving.any() else None,
+        "share_of_static_in_copy_loss": float(total[static].sum() / max(total.sum(), 1e-12)),
+        "top_slot_share_moving": float(share[moving].mean()) if moving.any() else None,
+        "obs_sq_norm": float(scale.mean()),
+        "obs_total_variance": float(spread),
+    }
+
+
+def fit(trainer, config, d, steps: int, seed: int) -> list[dict]:
+    """Train a fresh world model on 90% of ``d`` and evaluate it on the rest."""
+    n = len(d["obs"])
+    perm = np.random.default_rng(seed).permutation(n)
+    cut = int(0.9 * n)
+    fields = ("obs", "action", "reward", "next_obs", "terminated")
+
+    def rows(idx):
+        return Transition(**{f: jnp.asarray(d[f][idx]) for f in fields})
+
+    train, held = rows(perm[:cut]), rows(perm[cut:])
+    held_static = jnp.asarray(d["static"][perm[cut:]])
+    models, shared = trainer.models, config.shared_world_model
+    wm, _, _ = init_params(models, jax.random.key(seed), train.obs[:1], shared)
+    opt = optax.adam(config.lr_world_model)
+    opt_state = opt.init(wm)
+    batch_size, chunk = config.batch_size, max(1, steps // 10)
+
+    def loss_fn(params, batch):
+        return world_model_loss(params, batch, models, config.beta_transition,
+                                config.beta_reward, shared)
+
+    @jax.jit
+    def run(wm, opt_state, key):
+        def body(carry, k):
+            wm, opt_state = carry
+            idx = jax.random.randint(k, (batch_size,), 0, cut)
+            batch = jax.tree.map(lambda x: x[idx], train)
+            grads = jax.grad(lambda p: loss_fn(p, batch)[0])(wm)
+            updates, opt_state = opt.update(grads, opt_state, wm)
+            return (optax.apply_updates(wm, updates), opt_state), None
+        (wm, opt_state), _ = jax.lax.scan(body, (wm, opt_state), jax.random.split(key, chunk))
+        return wm, opt_state
+
+    @jax.jit
+    def held_out(wm):
+        _, metrics = loss_fn(wm, held)
+        # Per-row transition errors of the model and of copying, split static / moving.
+        one = jax.tree.map(lambda x: x[0], wm) if not shared else wm
+        _, next_z = predict(models, one, held.obs, action_vector(models, held.action))
+        err = jnp.sum(jnp.square(next_z - held.next_obs), axis=(-2, -1))
+        copy = jnp.sum(jnp.square(held.next_obs - held.obs), axis=(-2, -1))
+        w = held_static.astype(jnp.float32)
+
+        def split(x):
+            return (jnp.sum(x * w) / jnp.maximum(jnp.sum(w), 1),
+                    jnp.sum(x * (1 - w)) / jnp.maximum(jnp.sum(1 - w), 1))
+
+        (metrics["transition_loss_static"], metrics["transition_loss_moving"]) = split(err)
+        (metrics["copy_loss_static"], metrics["copy_loss_moving"]) = split(copy)
+        return metrics
+
+    curve, key = [], jax.random.key(seed + 1)
+    for i in range(10):
+        key, k = jax.random.split(key)
+        wm, opt_state = run(wm, opt_state, k)
+        metrics = held_out(wm)
+        row = {"fit_steps": (i + 1) * chunk,
+               **{name: float(v) for name, v in metrics.items()}}
+        row["learned_fraction"] = 1.0 - row["transition_loss"] / row["transition_copy_loss"]
+        curve.append(row)
+        print(f"  fit {row['fit_steps']:>6}: held-out transition {row['transition_loss']:.4f} "
+              f"(copy {row['transition_copy_loss']:.4f}, learned "
+              f"{row['learned_fraction']:.3f}; static {row['transition_loss_static']:.4f} of "
+              f"{row['copy_loss_static']:.4f}, moving {row['transition_loss_moving']:.4f} of "
+              f"{row['copy_loss_moving']:.4f}), reward {row['reward_loss']:.4f}", flush=True)
+    return curve
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(prog="python -m experiments.slot_dynamics",
+                                     description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--task", default="navigation5x5")
+    parser.add_argument("--preset", default="paper")
+    parser.add_argument("--obs", default="slots", choices=("slots", "state"))
+    parser.add_argument("--steps", type=int, default=4096,
+                        help="random-policy transitions to collect (rounded up to whole "
+                        "vectorised steps)")
+    parser.add_argument("--fit-steps", type=int, default=0,
+                        help="world-model updates to fit on them (0: none)")
+    parser.add_argument("--repeat", type=int, default=0,
+                        help="slots: re-encode 64 unchanged frames this many times from their "
+                        "own previous slots and report each step's change (0: skip)")
+    parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                        help="override a TrainConfig field (repeatable)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", default=None)
+    args = parser.parse_args(argv)
+    if args.steps < 1:
+        parser.error(f"--steps must be positive, got {args.steps}")
+    if args.repeat and args.obs != "slots":
+        parser.error(f"--repeat {args.repeat} re-encodes frames: it needs --obs slots, "
+                     f"not --obs {args.obs}")
+    if args.fit_steps < 0:
+        parser.error(f"--fit-steps must be 0 or more, got {args.fit_steps}")
+    args.overrides = parse_overrides(args.set, parser.error)
+    trainer, config, data = collect(args)
+    stats = change_stats(data)
+    for name, value in stats.items():
+        print(f"{name:>30}: {value}")
+    result = {
+        "command": "python -m experiments.slot_dynamics " + " ".join(
+            sys.argv[1:] if argv is None else argv),
+        "date": datetime.date.today().isoformat(),
+        "device": str(jax.devices()[0].device_kind),
+        "task": config.task, "obs": args.obs, "preset": args.preset, "seed": args.seed,
+        "num_slots": trainer.num_slots, "slot_dim": trainer.slot_dim,
+        "change": stats,
+    }
+    if args.repeat:
+        result["repeat_change"] = repeat_encoding(trainer, data, args.repeat)
+        print("change per re-encoding of an unchanged frame:",
+              " ".join(f"{v:.3f}" for v in result["repeat_change"]))
+    if args.fit_steps:
+        result["fit"] = fit(trainer, config, data, args.fit_steps, args.seed)
+    return write_result(result, args.out)
+
+
+if __name__ == "__main__":
+    main()

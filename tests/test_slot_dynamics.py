@@ -1,0 +1,33 @@
+"""experiments.slot_dynamics at tiny sizes, from object vectors (no SLATE needed)."""
+
+import numpy as np
+import pytest
+
+from experiments import slot_dynamics
+
+
+def test_object_vectors_change_in_one_slot_per_move_and_the_fit_is_recorded():
+    result = slot_dynamics.main(["--obs", "state", "--preset", "quick", "--steps", "64",
+                                 "--fit-steps", "10", "--set", "num_envs=4"])
+    change = result["change"]
+    assert change["transitions"] == 64
+    # A failed move leaves every vector as it was; a move changes one object's vector only.
+    assert change["copy_loss_static"] == 0.0
+    assert change["top_slot_share_moving"] == pytest.approx(1.0)
+    assert 0.0 < change["static_fraction"] < 1.0
+    np.testing.assert_allclose(
+        change["copy_loss"], (1 - change["static_fraction"]) * change["copy_loss_moving"],
+        rtol=1e-5)
+    assert change["share_of_static_in_copy_loss"] == 0.0
+    fit = result["fit"]
+    assert [row["fit_steps"] for row in fit] == list(range(1, 11))
+    for row in fit:
+        assert row["copy_loss_static"] == 0.0
+        np.testing.assert_allclose(row["learned_fraction"],
+                                   1 - row["transition_loss"] / row["transition_copy_loss"],
+                                   rtol=1e-6)
+
+
+def test_repeat_needs_frames():
+    with pytest.raises(SystemExit):
+        slot_dynamics.main(["--obs", "state", "--repeat", "3"])
