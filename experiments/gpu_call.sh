@@ -21,7 +21,9 @@
 #   STATE=0   issue 6's temperature question, before the pixel runs: ROCA:state on
 #             Navigation5x5, paper preset, 3 vmapped seeds, bf16, STATE_STEPS (default 200k)
 #             per seed, with STATE_SET (e.g. "--set bootstrap_truncation=false"), in
-#             ../nav_state (not resumed: about 4 min on an H100); metrics, config, log back
+#             ../nav_state, resumed from its checkpoint on a warm machine (200k steps take
+#             about 8 min on an H100 at 1,430 steps/s for the three: LIMIT=560, or two
+#             calls); metrics, config, log back
 #   ORPIX=0   issue 6: ROCA from pixels on Object Reaching (VOYC), paper preset, 3 vmapped
 #             seeds, bf16 matmuls and replay, ORPIX_STEPS (default 1M, the paper's budget) per
 #             seed, the same checkpointing as NAVPIX (carry .whl_mujoco too)
@@ -137,9 +139,10 @@ pixel_run() {
   bring_back $R $N
 }
 if [ "${STATE:-0}" = 1 ] && [ $(left) -gt 150 ]; then
-  R=../nav_state; rm -rf $R; TL=$(( $(left) - 40 ))
-  st "navigation5x5 state ${STATE_SET:-}, time-limit $TL"
-  timeout $(( $(left) - 15 )) python3 -m roca_jax.train --task navigation5x5 --obs state --preset paper --seeds 3 --steps ${STATE_STEPS:-200000} --set buffer_size=${STATE_STEPS:-200000} --set compute_dtype=bfloat16 ${STATE_SET:-} --run-dir $R --time-limit $TL 2>&1 | tee $OUT/nav_state.txt | grep -v "^\s*$" | tail -12
+  R=../nav_state; TL=$(( $(left) - 40 )); RES=""
+  if [ -d $R/checkpoints ]; then RES="--resume"; else rm -rf $R; fi
+  st "navigation5x5 state ${STATE_SET:-} $RES, time-limit $TL"
+  timeout $(( $(left) - 15 )) python3 -m roca_jax.train --task navigation5x5 --obs state --preset paper --seeds 3 $RES --steps ${STATE_STEPS:-200000} --set buffer_size=${STATE_STEPS:-200000} --set compute_dtype=bfloat16 ${STATE_SET:-} --run-dir $R --time-limit $TL 2>&1 | tee $OUT/nav_state_$(date +%H%M).txt | grep -v "^\s*$" | tail -12
   bring_back $R nav_state
 fi
 [ "${NAVPIX:-1}" = 1 ] && pixel_run nav_pixels navigation5x5 ${NAVPIX_STEPS:-400000}
