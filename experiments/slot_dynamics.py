@@ -2,7 +2,8 @@
 of that change ROCA's transition model can learn, under the uniform random policy:
 
     python -m experiments.slot_dynamics [--task navigation5x5] [--preset paper]
-        [--obs slots|state] [--steps 4096] [--fit-steps 0] [--set FIELD=VALUE ...]
+        [--obs slots|state] [--steps 4096] [--repeat 0] [--fresh-scheme] [--fit-steps 0]
+        [--set FIELD=VALUE ...]
         [--seed 0] [--out experiments/results/slot_dynamics_<task>_<obs>.json]
 
 The trainer's own prefill (``Trainer.init``: ``num_envs`` environments, the random policy,
@@ -16,6 +17,10 @@ of a model that predicts no change (the trainer's ``transition_copy_loss``), spl
   except as a function of ``z``;
 - *moving* steps, with the share of the change that falls in the one slot that changed most
   (1.0 when one slot carries the moved object and the others stay put).
+
+``--fresh-scheme`` measures the same for the other reading of the paper's slot
+pre-initialisation: ``z_t`` from fresh random slots at every step, only ``z_(t+1)`` from
+``z_t``.
 
 With ``--fit-steps N`` it then trains a fresh world model of the preset's sizes on 90% of the
 transitions with ROCA's ``J_WM`` (``losses.world_model_loss``, the trainer's optimiser and
@@ -61,7 +66,7 @@ def collect(args):
                action=np.asarray(tr.action), reward=np.asarray(tr.reward, np.float32),
                terminated=np.asarray(tr.terminated, np.float32), static=static)
     if args.obs == "slots":
-        out["frames"] = np.asarray(frames)
+        out["frames"], out["next_frames"] = np.asarray(frames), np.asarray(next_frames)
     return trainer, config, out
 
 
@@ -99,6 +104,28 @@ def change_stats(d) -> dict:
         "obs_sq_norm": float(scale.mean()),
         "obs_total_variance": float(spread),
     }
+
+
+def fresh_scheme(trainer, d, seed: int, rows: int = 128) -> dict:
+    """Slots mode: the other reading of the paper's pre-initialisation, where ``z_t`` is
+    encoded from fresh random slots at every step and only ``z_(t+1)`` starts from ``z_t``:
+    :func:`change_stats` of those pairs, for the same frames. ``fresh_vs_fresh``: the mean
+    ``||z - z_2||^2`` of two fresh encodings of each frame (other noise), for scale."""
+    encode = jax.jit(trainer.encode_frames)
+    z, z_next, z_other = [], [], []
+    for i in range(0, len(d["obs"]), rows):
+        frames = jnp.asarray(d["frames"][i:i + rows])
+        fresh = jnp.ones(frames.shape[0], bool)
+        k1, k2 = jax.random.split(jax.random.fold_in(jax.random.key(seed), i))
+        zt = encode(frames, trainer.fresh_slots(k1, frames.shape[0]), fresh=fresh)
+        z.append(np.asarray(zt))
+        z_next.append(np.asarray(encode(jnp.asarray(d["next_frames"][i:i + rows]), zt)))
+        z_other.append(np.asarray(encode(frames, trainer.fresh_slots(k2, frames.shape[0]),
+                                         fresh=fresh)))
+    z, z_next, z_other = (np.concatenate(x) for x in (z, z_next, z_other))
+    stats = change_stats({"obs": z, "next_obs": z_next, "static": d["static"]})
+    stats["fresh_vs_fresh"] = float(np.mean(np.sum(np.square(z_other - z), axis=(1, 2))))
+    return stats
 
 
 def fit(trainer, config, d, steps: int, seed: int) -> list[dict]:
@@ -185,6 +212,9 @@ def main(argv=None) -> dict:
     parser.add_argument("--repeat", type=int, default=0,
                         help="slots: re-encode 64 unchanged frames this many times from their "
                         "own previous slots and report each step's change (0: skip)")
+    parser.add_argument("--fresh-scheme", action="store_true",
+                        help="slots: also measure z_t from fresh slots at every step, z_(t+1) "
+                        "from z_t (the other reading of the paper's pre-initialisation)")
     parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                         help="override a TrainConfig field (repeatable)")
     parser.add_argument("--seed", type=int, default=0)
@@ -195,6 +225,8 @@ def main(argv=None) -> dict:
     if args.repeat and args.obs != "slots":
         parser.error(f"--repeat {args.repeat} re-encodes frames: it needs --obs slots, "
                      f"not --obs {args.obs}")
+    if args.fresh_scheme and args.obs != "slots":
+        parser.error(f"--fresh-scheme encodes frames: it needs --obs slots, not --obs {args.obs}")
     if args.fit_steps < 0:
         parser.error(f"--fit-steps must be 0 or more, got {args.fit_steps}")
     args.overrides = parse_overrides(args.set, parser.error)
@@ -215,6 +247,10 @@ def main(argv=None) -> dict:
         result["repeat_change"] = repeat_encoding(trainer, data, args.repeat)
         print("change per re-encoding of an unchanged frame:",
               " ".join(f"{v:.3f}" for v in result["repeat_change"]))
+    if args.fresh_scheme:
+        result["fresh_scheme"] = fresh_scheme(trainer, data, args.seed)
+        for name, value in result["fresh_scheme"].items():
+            print(f"{'fresh scheme ' + name:>42}: {value}")
     if args.fit_steps:
         result["fit"] = fit(trainer, config, data, args.fit_steps, args.seed)
     return write_result(result, args.out)

@@ -28,6 +28,8 @@ def test_object_vectors_change_in_one_slot_per_move_and_the_fit_is_recorded():
                                    rtol=1e-6)
 
 
-def test_repeat_needs_frames():
+@pytest.mark.parametrize("flag", [["--repeat", "3"], ["--fresh-scheme"]])
+def test_frame_measurements_need_slots(flag, capsys):
     with pytest.raises(SystemExit):
-        slot_dynamics.main(["--obs", "state", "--repeat", "3"])
+        slot_dynamics.main(["--obs", "state", *flag])
+    assert "it needs --obs slots, not --obs state" in capsys.readouterr().err
