@@ -2,9 +2,8 @@
 of that change ROCA's transition model can learn, under the uniform random policy:
 
     python -m experiments.slot_dynamics [--task navigation5x5] [--preset paper]
-        [--obs slots|state] [--steps 4096] [--repeat 0] [--fresh-scheme] [--fit-steps 0]
-        [--set FIELD=VALUE ...]
-        [--seed 0] [--out experiments/results/slot_dynamics_<task>_<obs>.json]
+        [--obs slots|state] [--steps 4096] [--repeat 0] [--fresh-scheme] [--chain-ari 0]
+        [--fit-steps 0] [--set FIELD=VALUE ...] [--seed 0] [--out FILE.json]
 
 The trainer's own prefill (``Trainer.init``: ``num_envs`` environments, the random policy,
 slots chained from step to step as in training) collects ``--steps`` transitions. For each
@@ -18,6 +17,8 @@ of a model that predicts no change (the trainer's ``transition_copy_loss``), spl
 - *moving* steps, with the share of the change that falls in the one slot that changed most
   (1.0 when one slot carries the moved object and the others stay put).
 
+``--chain-ari STEPS`` scores the slots' attention against the object-id masks along the
+chain (FG-ARI by steps since the episode began, beside fresh encodings of the same frames).
 ``--fresh-scheme`` measures the same for the other reading of the paper's slot
 pre-initialisation: ``z_t`` from fresh random slots at every step, only ``z_(t+1)`` from
 ``z_t``.
@@ -128,6 +129,80 @@ def fresh_scheme(trainer, d, seed: int, rows: int = 128) -> dict:
     return stats
 
 
+#: Chain ages (steps since the episode's first frame) grouped for :func:`chain_fg_ari`.
+AGE_BINS = ((0, 1), (1, 5), (5, 20), (20, 50), (50, 100))
+
+
+def chain_fg_ari(trainer, steps: int, num_envs: int, seed: int) -> dict:
+    """Slots mode: FG-ARI of the slots along the trainer's chain, by how long the chain has
+    run. ``num_envs`` environments take ``steps`` uniform random actions; each frame is
+    encoded as training does (an episode's first frame from fresh slots, every later one from
+    the previous frame's slots, with the trainer's ``slate_preinit_iterations``), and the
+    argmax of its slot attention is scored against the object-id mask. Also the FG-ARI of the
+    same frames encoded from fresh slots, the encoder's trained use, for comparison.
+    Returns mean FG-ARI per chain-age bin (:data:`AGE_BINS`) for both."""
+    from roca_jax import slate as slate_lib
+    from roca_jax.fg_ari import fg_ari
+
+    env, env_params = trainer.env, trainer.env_params
+    if not callable(getattr(env, "object_id_mask", None)):
+        raise ValueError(f"task {trainer.config.task!r} has no object-id masks to score")
+    c, params = trainer.encoder.config, trainer._slate_params()
+    space = env.action_space(env_params)
+    key = jax.random.key(seed)
+    k_reset, key = jax.random.split(key)
+    obs, state = jax.vmap(env.reset, in_axes=(0, None))(
+        jax.random.split(k_reset, num_envs), env_params)
+    num_ids = int(jax.vmap(env.object_id_mask, in_axes=(0, None))(state, env_params).max()) + 1
+    num_ids = max(num_ids, int(getattr(env, "num_objects", 0)) + 1)
+
+    @jax.jit
+    def score(k, frames, state, prev, start):
+        masks = jax.vmap(env.object_id_mask, in_axes=(0, None))(state, env_params)
+        fresh = trainer.fresh_slots(k, num_envs)
+        init = fresh if prev is None else jnp.where(start[:, None, None], fresh, prev)
+        slots, attn = slate_lib.encode(params, frames, None, init, config=c,
+                                       return_attention=True, fresh=start)
+        _, attn_fresh = slate_lib.encode(params, frames, None, fresh, config=c,
+                                         return_attention=True,
+                                         fresh=jnp.ones(num_envs, bool))
+        h, w = masks.shape[1:]
+        chained = fg_ari(slate_lib.attention_labels(attn, h, w), masks, c.num_slots, num_ids)
+        fresh_ari = fg_ari(slate_lib.attention_labels(attn_fresh, h, w), masks, c.num_slots,
+                           num_ids)
+        return slots, chained, fresh_ari
+
+    @jax.jit
+    def step(k, state):
+        k_act, k_step = jax.random.split(k)
+        actions = jax.vmap(space.sample)(jax.random.split(k_act, num_envs))
+        obs, state, *_ = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
+            jax.random.split(k_step, num_envs), state, actions, env_params)
+        return obs, state
+
+    age = np.zeros(num_envs, int)
+    ages, chained, fresh = [], [], []
+    prev, start = None, jnp.ones(num_envs, bool)
+    for _ in range(steps):
+        key, k_score, k_step = jax.random.split(key, 3)
+        prev, a, b = score(k_score, obs, state, prev, start)
+        ages.append(age.copy())
+        chained.append(np.asarray(a))
+        fresh.append(np.asarray(b))
+        obs, state = step(k_step, state)
+        start = jnp.asarray(np.asarray(state.step) == 0)
+        age = np.where(np.asarray(start), 0, age + 1)
+    ages, chained, fresh = (np.concatenate(x) for x in (ages, chained, fresh))
+    out = {"frames": int(len(ages)), "bins": []}
+    for lo, hi in AGE_BINS:
+        sel = (ages >= lo) & (ages < hi) & np.isfinite(chained) & np.isfinite(fresh)
+        if sel.any():
+            out["bins"].append({"ages": [lo, hi - 1], "frames": int(sel.sum()),
+                                "fg_ari_chained": float(chained[sel].mean()),
+                                "fg_ari_fresh": float(fresh[sel].mean())})
+    return out
+
+
 def fit(trainer, config, d, steps: int, seed: int) -> list[dict]:
     """Train a fresh world model on 90% of ``d`` and evaluate it on the rest."""
     n = len(d["obs"])
@@ -215,6 +290,9 @@ def main(argv=None) -> dict:
     parser.add_argument("--fresh-scheme", action="store_true",
                         help="slots: also measure z_t from fresh slots at every step, z_(t+1) "
                         "from z_t (the other reading of the paper's pre-initialisation)")
+    parser.add_argument("--chain-ari", type=int, default=0, metavar="STEPS",
+                        help="slots: FG-ARI along the slot chain over STEPS random-policy "
+                        "steps of 32 environments, by steps since the episode began (0: skip)")
     parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                         help="override a TrainConfig field (repeatable)")
     parser.add_argument("--seed", type=int, default=0)
@@ -225,6 +303,9 @@ def main(argv=None) -> dict:
     if args.repeat and args.obs != "slots":
         parser.error(f"--repeat {args.repeat} re-encodes frames: it needs --obs slots, "
                      f"not --obs {args.obs}")
+    if args.chain_ari and args.obs != "slots":
+        parser.error(f"--chain-ari scores slot attention: it needs --obs slots, not --obs "
+                     f"{args.obs}")
     if args.fresh_scheme and args.obs != "slots":
         parser.error(f"--fresh-scheme encodes frames: it needs --obs slots, not --obs {args.obs}")
     if args.fit_steps < 0:
@@ -251,6 +332,12 @@ def main(argv=None) -> dict:
         result["fresh_scheme"] = fresh_scheme(trainer, data, args.seed)
         for name, value in result["fresh_scheme"].items():
             print(f"{'fresh scheme ' + name:>42}: {value}")
+    if args.chain_ari:
+        result["chain_fg_ari"] = chain_fg_ari(trainer, args.chain_ari, 32, args.seed)
+        for row in result["chain_fg_ari"]["bins"]:
+            print(f"FG-ARI at chain ages {row['ages'][0]}-{row['ages'][1]} ({row['frames']} "
+                  f"frames): chained {row['fg_ari_chained']:.3f}, fresh "
+                  f"{row['fg_ari_fresh']:.3f}")
     if args.fit_steps:
         result["fit"] = fit(trainer, config, data, args.fit_steps, args.seed)
     return write_result(result, args.out)

@@ -33,3 +33,18 @@ def test_frame_measurements_need_slots(flag, capsys):
     with pytest.raises(SystemExit):
         slot_dynamics.main(["--obs", "state", *flag])
     assert "it needs --obs slots, not --obs state" in capsys.readouterr().err
+
+
+def test_chain_fg_ari_scores_first_frames_as_fresh_encodings():
+    # The committed quick Navigation5x5 SLATE, 3 steps of 32 environments.
+    result = slot_dynamics.main(["--preset", "quick", "--steps", "64", "--set", "num_envs=4",
+                                 "--chain-ari", "3"])
+    chain = result["chain_fg_ari"]
+    assert chain["frames"] == 3 * 32
+    first, later = chain["bins"]
+    # An episode's first frame is encoded from the same fresh slots either way.
+    assert first["ages"] == [0, 0] and first["frames"] == 32
+    assert first["fg_ari_chained"] == first["fg_ari_fresh"]
+    assert later["ages"] == [1, 4] and later["frames"] == 64
+    for row in chain["bins"]:
+        assert -1.0 <= row["fg_ari_chained"] <= 1.0 and -1.0 <= row["fg_ari_fresh"] <= 1.0
