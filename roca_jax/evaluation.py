@@ -90,37 +90,46 @@ BatchPolicy = Callable[[jax.Array, object], jax.Array]
 
 
 def run_encoded_episodes(env, params, observe: Observe, act: BatchPolicy, key: jax.Array,
-                         num_episodes: int, max_steps: int | None = None
-                         ) -> dict[str, jax.Array]:
+                         num_episodes: int, max_steps: int | None = None,
+                         discount: float | None = None) -> dict[str, jax.Array]:
     """:func:`run_episodes` for a policy that reads a batched, stateful encoding of the
     observations: ``memory = observe(k, obs, state, None)`` after the resets, then each step
     ``action = act(k, memory)``, step, ``memory = observe(k, obs, state, memory)``. Both see
     all ``num_episodes`` environments at once (one encoder call per step). Same outputs as
-    :func:`run_episodes`; steps after an episode's end are ignored."""
+    :func:`run_episodes`; steps after an episode's end are ignored. Also ``first``, the
+    memory of the episodes' first observations, and with ``discount`` (gamma) the per-episode
+    ``discounted_return``, ``sum_t gamma^t r_t``."""
     if max_steps is None:
         max_steps = int(params.max_steps)
     k_reset, k_first, k_run = jax.random.split(key, 3)
     obs, state = jax.vmap(env.reset_env, in_axes=(0, None))(
         jax.random.split(k_reset, num_episodes), params
     )
-    memory = observe(k_first, obs, state, None)
+    first = observe(k_first, obs, state, None)
     step = jax.vmap(env.step_env, in_axes=(0, 0, 0, None))
+    gamma = 0.0 if discount is None else discount
 
     def body(carry, k):
-        memory, state, done, ret, length, success = carry
+        memory, state, done, ret, length, success, disc, scale = carry
         k_act, k_env, k_obs = jax.random.split(k, 3)
         action = act(k_act, memory)
         obs, state, reward, terminated, truncated, info = step(
             jax.random.split(k_env, num_episodes), state, action, params
         )
         memory = observe(k_obs, obs, state, memory)
+        disc = disc + jnp.where(done, 0.0, scale * reward)
         done, ret, length, success = _tally((done, ret, length, success), reward,
                                             terminated, truncated, info)
-        return (memory, state, done, ret, length, success), None
+        return (memory, state, done, ret, length, success, disc, scale * gamma), None
 
-    init = (memory, state, *_no_tally(num_episodes))
-    steps, (_, _, _, ret, length, success) = _until_all_done(body, init, k_run, max_steps)
-    return {"return": ret, "length": length, "success": success, "steps": steps}
+    init = (first, state, *_no_tally(num_episodes), jnp.zeros(num_episodes), jnp.float32(1.0))
+    steps, (_, _, _, ret, length, success, disc, _) = _until_all_done(body, init, k_run,
+                                                                      max_steps)
+    out = {"return": ret, "length": length, "success": success, "steps": steps,
+           "first": first}
+    if discount is not None:
+        out["discounted_return"] = disc
+    return out
 
 
 def unseen_distractor_colors(params) -> jax.Array | None:

@@ -84,8 +84,10 @@ from roca_jax.evaluation import run_encoded_episodes, unseen_distractor_colors
 from roca_jax.losses import (
     Models,
     Transition,
+    action_vector,
     actor_loss,
     critic_loss,
+    double_q_values,
     init_params,
     make_models,
     temperature_loss,
@@ -613,7 +615,8 @@ class Trainer:
         return self.prefill(*self.start(key, config))
 
     # ----------------------------------------------------------- training
-    def episodes(self, actor_params, key, num_episodes: int, greedy, env_params=None):
+    def episodes(self, actor_params, key, num_episodes: int, greedy, env_params=None,
+                 discount=None):
         """``num_episodes`` parallel episodes of the policy (per-episode ``return``,
         ``length``, ``success``), observed as in training: ground-truth vectors, or SLATE
         slots pre-initialised step to step from fresh slots at the start. ``greedy``: a bool
@@ -629,7 +632,7 @@ class Trainer:
                 return self.act(actor_params, obs, k, greedy=greedy)
 
             return run_encoded_episodes(self.env, env_params, frames, act_frames, key,
-                                        num_episodes, steps)
+                                        num_episodes, steps, discount)
         if not self.pixels:
             features = jax.vmap(self.env.object_features, in_axes=(0, None))
 
@@ -641,7 +644,7 @@ class Trainer:
                 return self.act(actor_params, z, k, greedy=greedy)
 
             return run_encoded_episodes(self.env, env_params, vectors, act_vectors, key,
-                                        num_episodes, steps)
+                                        num_episodes, steps, discount)
 
         slate = actor_params["slate"] if self.slate_online else None
 
@@ -653,9 +656,9 @@ class Trainer:
             return self.act(actor_params, slots, k, greedy=greedy)
 
         return run_encoded_episodes(self.env, env_params, observe, act, key, num_episodes,
-                                    steps)
+                                    steps, discount)
 
-    def evaluate(self, actor_params, key):
+    def evaluate(self, actor_params, key, critic=None):
         """``eval_episodes`` episodes with the greedy policy (the actor's most probable action,
         or ``tanh(mean)``: the headline ``eval_return`` and ``eval_success``) and as many with
         actions sampled from the policy (``eval_return_sampled``): a deterministic policy in a
@@ -664,16 +667,34 @@ class Trainer:
         distractor colours never seen in training (``eval_success_unseen``). ``eval_steps``:
         the sequential steps the greedy and the sampled episodes took: they play side by side
         in one batch of ``2 x eval_episodes`` environments (one encoder call per step for
-        both), which stops when its longest episode ends."""
+        both), which stops when its longest episode ends.
+
+        ``critic``: ``(wm, values)`` of a train state, for ALGOs whose critic is ROCA's
+        ``Q = R + gamma V(z + dz)`` on slots or object vectors: then also ``eval_q_start``,
+        the critics' min Q of the greedy action at the greedy episodes' first observations,
+        beside ``eval_discounted_return``, those episodes' ``sum_t gamma^t r_t``. Q is a soft
+        value (it counts the entropy bonus the policy expects), so it may exceed the greedy
+        return by up to about ``alpha H / (1 - gamma)``; a gap beyond that is the critic
+        overestimating."""
         k_both, k_unseen = jax.random.split(key)
         n = self.config.eval_episodes
-        both = self.episodes(actor_params, k_both, 2 * n, jnp.arange(2 * n) < n)
+        q_start = critic is not None and self.algo in GNN_ALGOS and not self.raw_pixels
+        both = self.episodes(actor_params, k_both, 2 * n, jnp.arange(2 * n) < n,
+                             discount=self.config.gamma if q_start else None)
         ret, success = both["return"], both["success"]  # the first n greedy, then sampled
         metrics = {"eval_return": ret[:n].mean(), "eval_return_std": ret[:n].std(),
                    "eval_success": success[:n].mean(),
                    "eval_return_sampled": ret[n:].mean(),
                    "eval_success_sampled": success[n:].mean(),
                    "eval_steps": both["steps"]}
+        if q_start:
+            wm, values = critic
+            z = both["first"][:n]
+            action = self.act(actor_params, z, None, greedy=True)
+            q = double_q_values(self.models, wm, values, z, action_vector(self.models, action),
+                                self.config.gamma, self.config.shared_world_model)
+            metrics["eval_q_start"] = jnp.min(q, axis=0).mean()
+            metrics["eval_discounted_return"] = both["discounted_return"][:n].mean()
         unseen = unseen_distractor_colors(self.env_params)
         if unseen is not None and self.config.unseen_eval_episodes > 0:
             params = self.env_params.replace(distractor_colors=unseen)
@@ -711,7 +732,8 @@ class Trainer:
         out["train_return"] = jnp.sum(episode["return_sum"]) / jnp.maximum(episodes, 1)
         out["train_success"] = jnp.sum(episode["success_sum"]) / jnp.maximum(episodes, 1)
         out["train_episodes"] = episodes
-        out.update(self.evaluate(self.policy_params(runner.train), k_eval))
+        out.update(self.evaluate(self.policy_params(runner.train), k_eval,
+                                 critic=(runner.train.wm, runner.train.values)))
         out["env_steps"] = runner.env_steps
         out["updates"] = runner.train.updates
         return runner, out

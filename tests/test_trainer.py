@@ -9,6 +9,7 @@ import pytest
 
 import envs
 from roca_jax.config import TrainConfig, make_config, stack_configs
+from roca_jax.losses import action_vector, double_q_values
 from roca_jax.trainer import make_train, polyak
 
 TINY = dict(num_envs=4, total_steps=48, prefill_steps=16, buffer_size=64, batch_size=8,
@@ -262,3 +263,39 @@ def test_episodes_stop_when_all_are_done_with_the_fixed_length_results(trainer):
             assert lengths.min() < lengths.max() < 100 and got["success"].any()
         else:
             assert (lengths == 7).any()
+
+
+def test_evaluation_reports_the_critics_start_value_beside_the_discounted_return(trainer):
+    runner = jax.jit(trainer.init)(jax.random.key(5), trainer.config)
+    ts, key = runner.train, jax.random.key(6)
+    actor, n = trainer.policy_params(ts), trainer.config.eval_episodes
+    with_q = jax.jit(lambda a, c, k: trainer.evaluate(a, k, critic=c))(actor, (ts.wm, ts.values),
+                                                                       key)
+    plain = jax.jit(trainer.evaluate)(actor, key)
+    assert "eval_q_start" not in plain and "eval_discounted_return" not in plain
+    for name, value in plain.items():  # the same episodes either way
+        np.testing.assert_array_equal(with_q[name], value, err_msg=name)
+
+    # The episodes evaluate plays (its first key), per episode.
+    k_both = jax.random.split(key)[0]
+    greedy = jnp.arange(2 * n) < n
+    play = jax.jit(lambda k, g: trainer.episodes(actor, k, 2 * n, greedy, discount=g))
+    undiscounted, first_reward = play(k_both, 1.0), play(k_both, 0.0)
+    np.testing.assert_allclose(undiscounted["discounted_return"], undiscounted["return"],
+                               rtol=1e-6)
+    # gamma = 0 keeps the first step's reward: -0.01 per step, -0.1 more for a blocked move,
+    # +1 more for an object moved into the goal.
+    got = np.asarray(first_reward["discounted_return"])
+    assert np.all(np.min(np.abs(got[:, None] - np.array([-0.01, -0.11, 0.99])), axis=1) < 1e-6)
+    episodes = play(k_both, trainer.config.gamma)
+    np.testing.assert_allclose(with_q["eval_discounted_return"],
+                               episodes["discounted_return"][:n].mean(), rtol=1e-6)
+    z = episodes["first"][:n]
+    np.testing.assert_array_equal(z, trainer.state_slots(jax.vmap(
+        trainer.env.reset_env, in_axes=(0, None))(jax.random.split(jax.random.split(
+            k_both, 3)[0], 2 * n), trainer.env_params)[1])[:n])
+    a = jnp.argmax(trainer.models.actor.apply(ts.actor, z), axis=-1)
+    want = jnp.min(double_q_values(trainer.models, ts.wm, ts.values, z,
+                                   action_vector(trainer.models, a), trainer.config.gamma),
+                   axis=0).mean()
+    np.testing.assert_allclose(with_q["eval_q_start"], want, rtol=1e-5)
