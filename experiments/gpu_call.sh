@@ -27,6 +27,10 @@
 #   ORPIX=0   issue 6: ROCA from pixels on Object Reaching (VOYC), paper preset, 3 vmapped
 #             seeds, bf16 matmuls and replay, ORPIX_STEPS (default 1M, the paper's budget) per
 #             seed, the same checkpointing as NAVPIX (carry .whl_mujoco too)
+#   PIXV_VARIANTS issue 6's probes: for each word FIELD=VALUE[,FIELD=VALUE] (default none),
+#             the Navigation5x5 run from pixels as NAVPIX with those --set values after
+#             PIXEL_SET, PIXV_STEPS (default 200k) per seed, in ../nav_pixv_<word, "=", ","
+#             and "." as "_"> (with PIX_SEED, _sS after it); resumed on a warm machine
 #   ABL_ALGOS issue 7: for each ALGO in the list (default none), the Navigation5x5 run from
 #             pixels as NAVPIX (pixel_run below) with --algo ALGO, ABL_STEPS (default 300k) per
 #             seed, in ../abl_ALGO (with PIX_SEED, ../abl_ALGO_sS)
@@ -127,14 +131,17 @@ bring_back() {
 # large), in ../NAME, resumed when it has checkpoints; PIX_SEED=S starts at seed S, in
 # ../NAME_sS (one-seed runs merge into one curve with experiments/merge_seed_runs.py);
 # PIXEL_SET adds options to every run, e.g. PIXEL_SET="--set slate_conv_dtype=bfloat16".
-# With 300 s or less left it runs nothing, says so and returns 1.
+# With 300 s or less left it runs nothing, says so and returns 1; a run that finished in an
+# earlier call on the machine (../NAME/DONE) is skipped.
 pixel_run() {
   local N=$1${PIX_SEED:+_s$PIX_SEED} T=$2 S=$3; shift 3
   [ $(left) -gt 300 ] || { st "no time for $N ($T from pixels${*:+ $*}): it needs more than 300 s left"; return 1; }
   local R=../$N TL=$(( $(left) - 60 )) RES="" SEEDS="--seeds ${PIX_SEEDS:-3} ${PIX_SEED:+--seed $PIX_SEED}"
+  [ -f $R/DONE ] && { st "$N finished in an earlier call (its results came back then)"; return 0; }
   if [ -d $R/checkpoints ]; then RES="--resume"; else rm -rf $R; fi
   st "$T from pixels $*, $SEEDS $RES, time-limit $TL"
   timeout $(( $(left) - 15 )) python3 -m roca_jax.train --task $T --preset paper $SEEDS $RES --steps $S --set buffer_size=$S --set compute_dtype=bfloat16 --set replay_dtype=bfloat16 ${PIXEL_SET:-} "$@" --run-dir $R --time-limit $TL --checkpoint-every 10 2>&1 | tee $OUT/${N}_$(date +%H%M).txt | grep -v "^\s*$" | tail -20
+  grep -q "^final evaluation" $OUT/${N}_*.txt 2>/dev/null && touch $R/DONE
   mkdir -p $OUT/$N; ls -la $R | tee $OUT/$N/ls.txt
   bring_back $R $N
 }
@@ -147,6 +154,10 @@ if [ "${STATE:-0}" = 1 ] && [ $(left) -gt 150 ]; then
 fi
 [ "${NAVPIX:-1}" = 1 ] && pixel_run nav_pixels navigation5x5 ${NAVPIX_STEPS:-400000}
 [ "${ORPIX:-0}" = 1 ] && pixel_run or_pixels object_reaching ${ORPIX_STEPS:-1000000}
+for v in ${PIXV_VARIANTS:-}; do
+  SETS=""; for fv in ${v//,/ }; do SETS="$SETS --set $fv"; done
+  pixel_run nav_pixv_${v//[=,.]/_} navigation5x5 ${PIXV_STEPS:-200000} $SETS || break
+done
 for a in ${ABL_ALGOS:-}; do
   pixel_run abl_$a navigation5x5 ${ABL_STEPS:-300000} --algo $a || break
 done
