@@ -89,13 +89,17 @@ except Exception as e:
     print("compare failed", e)
 PY
 fi
+# resume_flag RUN_DIR: "--resume" when RUN_DIR has checkpoints, else RUN_DIR is cleared and
+# nothing is printed (a run folder without checkpoints never reached one).
+resume_flag() {
+  if [ -d $1/checkpoints ]; then echo --resume; else rm -rf $1; fi
+}
 # short_slate NAME TASK MARGIN [--set FIELD=VALUE ...]: a SLATE at paper sizes on the
 # committed encoders' 20k-step short schedule (warm-up 2k, temperature over 10k) in ../NAME,
 # resumed when it has checkpoints, time-limited to what is left less MARGIN seconds; its log,
 # attention maps, params and metrics come back under $OUT/NAME(.txt)
 short_slate() {
-  local N=$1 T=$2 R=../$1 TL=$(( $(left) - $3 )) RES=""; shift 3
-  if [ -d $R/checkpoints ]; then RES="--resume"; else rm -rf $R; fi
+  local N=$1 T=$2 R=../$1 TL=$(( $(left) - $3 )) RES=$(resume_flag ../$1); shift 3
   st "$T SLATE $N $* $RES, time-limit $TL"
   python3 -m roca_jax.pretrain --task $T --preset paper $RES --steps 20000 --set lr_warmup_steps=2000 --set tau_steps=10000 --set eval_every=2500 --set checkpoint_every=2500 --set log_every=500 "$@" --run-dir $R --data-root ../slate_data --time-limit $TL 2>&1 | tee $OUT/$N.txt | grep -v "^\s*$" | tail -25
   timeout 50 python3 -m experiments.slate_attention_maps --task $T --run-dir $R --data-root ../slate_data --frames 4 --out $R/attention.png 2>&1 | tail -3
@@ -136,9 +140,9 @@ bring_back() {
 pixel_run() {
   local N=$1${PIX_SEED:+_s$PIX_SEED} T=$2 S=$3; shift 3
   [ $(left) -gt 300 ] || { st "no time for $N ($T from pixels${*:+ $*}): it needs more than 300 s left"; return 1; }
-  local R=../$N TL=$(( $(left) - 60 )) RES="" SEEDS="--seeds ${PIX_SEEDS:-3} ${PIX_SEED:+--seed $PIX_SEED}"
+  local R=../$N TL=$(( $(left) - 60 )) SEEDS="--seeds ${PIX_SEEDS:-3} ${PIX_SEED:+--seed $PIX_SEED}"
   [ -f $R/DONE ] && { st "$N finished in an earlier call (its results came back then)"; return 0; }
-  if [ -d $R/checkpoints ]; then RES="--resume"; else rm -rf $R; fi
+  local RES=$(resume_flag $R)
   st "$T from pixels $*, $SEEDS $RES, time-limit $TL"
   timeout $(( $(left) - 15 )) python3 -m roca_jax.train --task $T --preset paper $SEEDS $RES --steps $S --set buffer_size=$S --set compute_dtype=bfloat16 --set replay_dtype=bfloat16 ${PIXEL_SET:-} "$@" --run-dir $R --time-limit $TL --checkpoint-every 10 2>&1 | tee $OUT/${N}_$(date +%H%M).txt | grep -v "^\s*$" | tail -20
   grep -q "^final evaluation" $OUT/${N}_*.txt 2>/dev/null && touch $R/DONE
@@ -146,8 +150,7 @@ pixel_run() {
   bring_back $R $N
 }
 if [ "${STATE:-0}" = 1 ] && [ $(left) -gt 150 ]; then
-  R=../nav_state; TL=$(( $(left) - 40 )); RES=""
-  if [ -d $R/checkpoints ]; then RES="--resume"; else rm -rf $R; fi
+  R=../nav_state; TL=$(( $(left) - 40 )); RES=$(resume_flag $R)
   st "navigation5x5 state ${STATE_SET:-} $RES, time-limit $TL"
   timeout $(( $(left) - 15 )) python3 -m roca_jax.train --task navigation5x5 --obs state --preset paper --seeds 3 $RES --steps ${STATE_STEPS:-200000} --set buffer_size=${STATE_STEPS:-200000} --set compute_dtype=bfloat16 ${STATE_SET:-} --run-dir $R --time-limit $TL 2>&1 | tee $OUT/nav_state_$(date +%H%M).txt | grep -v "^\s*$" | tail -12
   bring_back $R nav_state
