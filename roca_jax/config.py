@@ -188,6 +188,12 @@ class TrainConfig:
     #: their continuous prototype 1.0; each preset records its choice (``PRESETS``,
     #: ``task_preset``).
     init_alpha: float = 0.1
+    #: Weight of the entropy bonus in the critic's target, ``y = r + gamma (1 - d) [Q' -
+    #: w alpha log pi']``: 1 is SAC's soft backup (the paper's eq. 2); 0 backs up rewards only
+    #: ("backup_entropy=False" in some SAC codes), so finishing an episode early no longer
+    #: forfeits the future entropy bonus (experiments/results/NOTES.md, "Session 26"). The
+    #: actor and temperature losses keep the entropy either way. Vmappable.
+    entropy_backup: float = 1.0
     beta_transition: float = 1.0
     beta_reward: float = 1.0
     #: ROCA-CSWM: the contrastive hinge's margin and weight (the paper's 0.025 and 1; its
@@ -274,6 +280,10 @@ class TrainConfig:
                 raise ValueError(f"{name}={getattr(self, name)!r} must lie in (0, 1]")
         if float(jnp.min(jnp.asarray(self.init_alpha))) <= 0:
             raise ValueError(f"init_alpha={self.init_alpha!r} must be positive")
+        backup = jnp.asarray(self.entropy_backup)
+        if not (float(jnp.min(backup)) >= 0.0 and float(jnp.max(backup)) <= 1.0):
+            raise ValueError(f"entropy_backup={self.entropy_backup!r} must lie in [0, 1] "
+                             "(1: SAC's soft backup, 0: rewards only)")
         return self
 
     def _apply_algo(self) -> TrainConfig:

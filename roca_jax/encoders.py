@@ -98,6 +98,8 @@ def sac_cnn_critic_loss(
     models: QModels,
     encoder: nn.Module,
     gamma: float,
+    *,
+    entropy_backup: float | jax.Array = 1.0,
 ) -> tuple[jax.Array, Metrics]:
     """SAC-CNN critic loss on a pixel batch (``obs, next_obs: [B, H, W, 3]``).
 
@@ -112,7 +114,8 @@ def sac_cnn_critic_loss(
     z_next_target = as_slot(encoder.apply(target_critic_params["encoder"], batch.next_obs))
     latent = batch.replace(obs=z, next_obs=z_next)
     return direct_critic_loss(critic_params["q"], target_critic_params["q"], actor_params,
-                              log_alpha, latent, key, models, gamma, target_next_obs=z_next_target)
+                              log_alpha, latent, key, models, gamma, target_next_obs=z_next_target,
+                              entropy_backup=entropy_backup)
 
 
 def init_sac_cnn_params(models: QModels, encoder: nn.Module, key: jax.Array,

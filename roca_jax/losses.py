@@ -271,6 +271,8 @@ def critic_loss(
     gamma: float,
     shared_world_model: bool = True,
     target_wm_params: Params | None = None,
+    *,
+    entropy_backup: float | jax.Array = 1.0,
 ) -> tuple[jax.Array, Metrics]:
     """Soft Bellman residual of both critics (eq. 2 with the critic of eq. 9).
 
@@ -282,6 +284,11 @@ def critic_loss(
     ``Q_targ_i`` uses the target value models and the current world model, or with
     ``shared_world_model=False`` the target world models ``target_wm_params`` (ignored when
     shared). Only ``value_params`` receive gradients: the world model learns from eq. 10 alone.
+
+    ``entropy_backup`` scales the ``alpha log pi`` term of the target: 1 is SAC's soft backup
+    (the paper's eq. 2), 0 backs up the reward alone, so the critic values the policy's
+    rewards and no future entropy bonus -- the "backup_entropy=False" of some SAC codes. The
+    actor and temperature losses keep the entropy either way.
     """
     if shared_world_model:
         target_wm_params = wm_params
@@ -292,7 +299,7 @@ def critic_loss(
             (wm_params, target_wm_params, target_value_params, actor_params, log_alpha)
         )
     )
-    alpha = jnp.exp(log_alpha)
+    alpha = jnp.exp(log_alpha) * entropy_backup
 
     if models.discrete:
         probs, log_probs = _discrete_policy(models, actor_params, batch.next_obs)

@@ -310,6 +310,8 @@ def direct_critic_loss(
     models: QModels,
     gamma: float,
     target_next_obs: jax.Array | None = None,
+    *,
+    entropy_backup: float | jax.Array = 1.0,
 ) -> tuple[jax.Array, Metrics]:
     """Soft Bellman residual of both direct critics, ``sum_i mean_B (Q_i(z, a) - y)^2``.
 
@@ -318,12 +320,13 @@ def direct_critic_loss(
     continuous, one reparameterised draw ``a' ~ pi(z')`` (``key``). The policy reads
     ``batch.next_obs``; the target critics read ``target_next_obs`` when given (SAC-CNN: the
     target encoder's features of the next frame), else ``batch.next_obs``. Only
-    ``critic_params`` receive gradients.
+    ``critic_params`` receive gradients. ``entropy_backup`` scales the target's entropy term
+    as in :func:`roca_jax.losses.critic_loss`.
     """
     target_critic_params, actor_params, log_alpha = jax.lax.stop_gradient(
         (target_critic_params, actor_params, log_alpha)
     )
-    alpha = jnp.exp(log_alpha)
+    alpha = jnp.exp(log_alpha) * entropy_backup
     z_next = jax.lax.stop_gradient(batch.next_obs)
     z_next_target = z_next if target_next_obs is None else jax.lax.stop_gradient(target_next_obs)
     if models.discrete:

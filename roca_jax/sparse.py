@@ -482,11 +482,11 @@ def srics_world_model_loss(wm_params, batch, models, beta_t=1.0, beta_r=1.0,
 
 def srics_critic_loss(value_params, target_value_params, wm_params, actor_params, log_alpha,
                       batch, key, models, gamma, shared_world_model=True, target_wm_params=None,
-                      kl_coef=1.0, prior=0.05, kl_reduce="mean"):
+                      kl_coef=1.0, prior=0.05, kl_reduce="mean", *, entropy_backup=1.0):
     """:func:`roca_jax.losses.critic_loss` ``+ kl_coef * KL`` of both value models."""
     loss, metrics = critic_loss(value_params, target_value_params, wm_params, actor_params,
                                 log_alpha, batch, key, models, gamma, shared_world_model,
-                                target_wm_params)
+                                target_wm_params, entropy_backup=entropy_backup)
     kl = srics_kl_terms(models, batch, value_params=value_params, prior=prior, reduce=kl_reduce)
     return loss + kl_coef * kl["kl_value"], {**metrics, **kl}
 

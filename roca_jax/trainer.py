@@ -67,6 +67,7 @@ action); continuous tasks (Object Reaching) the tanh-squashed Gaussian (greedy e
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Any
 
@@ -398,6 +399,7 @@ class Trainer:
                 config.beta_reward, shared)
             wm = wm_all
 
+        critic_loss_fn = functools.partial(critic_loss_fn, entropy_backup=config.entropy_backup)
         values, opt_values, critic_metrics = _adam_step(
             critic_loss_fn, ts.values, ts.opt_values, ts.target_values, wm, ts.actor,
             ts.log_alpha, batch, k_critic, m, config.gamma, shared, ts.target_wm)
@@ -447,12 +449,16 @@ class Trainer:
         the critics (and of SAC-CNN's encoder, at the same ``tau``)."""
         m = self.models
         if self.algo == "sac_cnn":
+            loss_fn = functools.partial(enc_lib.sac_cnn_critic_loss,
+                                        entropy_backup=config.entropy_backup)
             values, opt_values, critic_metrics = _adam_step(
-                enc_lib.sac_cnn_critic_loss, ts.values, ts.opt_values, ts.target_values,
+                loss_fn, ts.values, ts.opt_values, ts.target_values,
                 ts.actor, ts.log_alpha, batch, k_critic, m, self.pixel_encoder, config.gamma)
         else:
+            loss_fn = functools.partial(mlp_models.direct_critic_loss,
+                                        entropy_backup=config.entropy_backup)
             values, opt_values, critic_metrics = _adam_step(
-                mlp_models.direct_critic_loss, ts.values, ts.opt_values, ts.target_values,
+                loss_fn, ts.values, ts.opt_values, ts.target_values,
                 ts.actor, ts.log_alpha, batch, k_critic, m, config.gamma)
         if self.algo == "sac_cnn":
             batch = enc_lib.encode_batch(self.pixel_encoder, values["encoder"], batch)

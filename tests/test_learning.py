@@ -5,6 +5,7 @@ distance d the best return is 0.99 - 0.01 (d - 1) = 1 - 0.01 d (nothing can bloc
 so the optimal expected return over uniform starts is exactly computable.
 """
 
+import dataclasses
 import itertools
 
 import jax
@@ -44,3 +45,34 @@ def test_quick_preset_solves_navigation3x3_and_stays_solved():
     assert curve[-1] >= optimal - 0.1
     # No late collapse: the last half of training stays within 0.1 of optimal throughout.
     assert (curve[len(curve) // 2:] >= optimal - 0.1).all(), curve
+
+
+@pytest.mark.slow
+def test_rewards_only_backup_keeps_navigation3x3_solved_where_the_soft_backup_unlearns_it():
+    """The paper's entropy target (0.6 log|A|) and the discrete SAC code's alpha 0.1: the
+    entropy bonus alpha H (about 0.08 per step) outweighs the -0.01 step reward, so with
+    SAC's soft backup ending an episode forfeits more bonus than the goal's +1 pays, and the
+    greedy policy learns to wander out the 100 steps (return -1). Backing up rewards only
+    (``entropy_backup=0``) removes that incentive. Both arms are one vmapped program (a sweep
+    over the vmappable field), seed 0 each, 8,504 steps (measured: 3 seeds of each arm for
+    20k steps in experiments/results/navigation3x3_entropy_backup_quick_cpu)."""
+    optimal = optimal_navigation3x3_return()
+    base = make_config("Navigation3x3", "quick", total_steps=8_000, eval_every=2_000,
+                       target_entropy_coef=0.6, init_alpha=0.1)
+    assert base.run_steps == 8_504
+    trainer = make_train(base)
+    configs = [dataclasses.replace(trainer.config, entropy_backup=b) for b in (1.0, 0.0)]
+    keys = jax.vmap(jax.random.key)(np.zeros(2, np.int32))
+    full = {"xla_backend_optimization_level": 2, "xla_llvm_disable_expensive_passes": False,
+            "xla_cpu_use_fusion_emitters": True}
+    train = jax.jit(jax.vmap(trainer.train), compiler_options=full)
+    _, metrics = train(keys, stack_configs(configs))
+    soft, rewards_only = np.asarray(metrics["eval_return"])
+    print("soft backup:", np.round(soft, 3).tolist(), "rewards only:",
+          np.round(rewards_only, 3).tolist())
+    assert (rewards_only[1:] >= optimal - 0.1).all(), rewards_only
+    assert soft[-1] <= -0.5, soft  # wanders: at most one episode in two reaches the goal
+    # The soft critic values the start above anything reachable (the optimum is 0.98): it
+    # counts the entropy bonus of living on; the rewards-only critic does not.
+    q_soft, q_rewards = np.asarray(metrics["eval_q_start"])[:, -1]
+    assert q_soft > optimal + 0.2 and q_rewards < optimal + 0.05, (q_soft, q_rewards)

@@ -65,7 +65,8 @@ def _wm(wm, batch, models, shared=True, beta_t=1.0, beta_r=1.0):
     return wm_vg(wm, batch, models=models, beta_t=beta_t, beta_r=beta_r, shared_world_model=shared)
 
 
-def _critic(models, value, target_value, wm, actor, alpha, batch, key, shared=True, target_wm=None):
+def _critic(models, value, target_value, wm, actor, alpha, batch, key, shared=True, target_wm=None,
+            backup=1.0):
     return critic_vg(
         value,
         target_value,
@@ -78,6 +79,7 @@ def _critic(models, value, target_value, wm, actor, alpha, batch, key, shared=Tr
         gamma=GAMMA,
         shared_world_model=shared,
         target_wm_params=target_wm,
+        entropy_backup=jnp.float32(backup),  # always an array: one compiled critic
     )
 
 
@@ -208,6 +210,26 @@ def test_critic_loss_closed_form(constant_discrete):
     np.testing.assert_allclose(loss, expected, rtol=1e-5)
     np.testing.assert_allclose(loss, 7.91275515429727, rtol=1e-5)
     np.testing.assert_allclose(metrics["critic_loss"], loss)
+
+
+@pytest.mark.parametrize("backup", [0.0, 0.5])
+def test_entropy_backup_scales_the_targets_entropy_term(constant_discrete, backup):
+    batch, wm, value, target_value, actor = constant_discrete
+    (loss, metrics), _ = _critic(
+        DISCRETE, value, target_value, wm, actor, ALPHA, batch, jax.random.key(0), backup=backup
+    )
+    # As in the closed form above, with the entropy bonus alpha H weighted by ``backup``:
+    # 3.2 alone without it (the rewards-only backup), 3.2 + 0.5 * 0.5 * 1.27985 at half;
+    # the mean target is (0.5 + 3 * 0.9 * soft) / 4.
+    soft = 3.2 + backup * ALPHA * ENTROPY
+    target = np.array([1.0 + GAMMA * soft, 0.0, -1.0 + GAMMA * soft, 0.5 + GAMMA * soft])
+    want_mean = {0.0: 2.285, 0.5: 2.5009754006094314}[backup]
+    np.testing.assert_allclose(target.mean(), want_mean, rtol=1e-6)
+    np.testing.assert_allclose(metrics["target_mean"], want_mean, rtol=1e-5)
+    expected = np.mean((1.4 - target) ** 2) + np.mean((2.3 - target) ** 2)
+    np.testing.assert_allclose(loss, expected, rtol=1e-5)
+    # The online critics' Q does not depend on the backup.
+    np.testing.assert_allclose(metrics["q1_mean"], 1.4, rtol=1e-5)
 
 
 def test_actor_loss_closed_form(constant_discrete):

@@ -112,6 +112,7 @@ def test_non_finite_losses_stop_the_run_naming_the_loss_and_step(tmp_path, capsy
      (["--sweep", "gama=0.9,0.99"], "unknown config field 'gama'"),
      (["--sweep", "gamma=0.9,fast"], r"values \['fast'\] are not numbers"),
      (["--sweep", "gamma=0.9,1.5"], r"gamma=1.5 must lie in \(0, 1\]"),
+     (["--sweep", "entropy_backup=1,-0.5"], r"entropy_backup=-0.5 must lie in \[0, 1\]"),
      (["--set", "gamma=fast"], "gamma='fast' must be a number"),
      (["--set", "num_envs=8.5"], "num_envs=8.5 must be an integer"),
      (["--set", "store_frames=1"], "store_frames=1 must be true or false"),

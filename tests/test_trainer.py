@@ -153,6 +153,7 @@ def test_polyak_moves_the_target_by_tau():
      ({"compute_dtype": "float16"}, "compute_dtype='float16' is not one of"),
      ({"replay_dtype": "int8"}, "replay_dtype='int8' is not one of 'float32', 'bfloat16'"),
      ({"tau": 1.5}, r"tau=1.5 must lie in \(0, 1\]"),
+     ({"entropy_backup": 1.5}, r"entropy_backup=1.5 must lie in \[0, 1\]"),
      ({"num_envs": 0}, "num_envs=0 must be a positive integer"),
      ({"obs_mode": "rgb"}, "obs_mode='rgb' is not one of 'state', 'slots', 'pixels'"),
      ({"obs_mode": "pixels"}, r"obs_mode='pixels' \(raw frames\) is only for the ALGOs"),

@@ -136,6 +136,26 @@ def test_direct_q_gradient_step(batch, variant):
         np.testing.assert_allclose(losses[0], expected, rtol=1e-5)
 
 
+def test_direct_q_entropy_backup_zero_is_the_zero_temperature_target(batch):
+    """``entropy_backup=0`` drops ``alpha log pi`` from the direct critics' target: the same
+    target as a temperature of 0, and with the bonus a different one (alpha 0.2)."""
+    models = mlp_models.make_sac_slate_models(True, A, **TINY)
+    critic, actor = _q_params(models, batch.obs)
+
+    @_jit
+    def targets(critic, actor, batch, key):
+        def target(log_alpha, backup):
+            return mlp_models.direct_critic_loss(critic, critic, actor, log_alpha, batch, key,
+                                                 models, GAMMA, entropy_backup=backup)[1]
+        return (target(LOG_ALPHA, 0.0)["target_mean"], target(jnp.float32(-1e4), 1.0)
+                ["target_mean"], target(LOG_ALPHA, 1.0)["target_mean"])
+
+    no_bonus, zero_alpha, soft = targets(critic, actor, batch, jax.random.key(1))
+    np.testing.assert_allclose(no_bonus, zero_alpha, rtol=1e-6)
+    # Three of the four samples bootstrap; each gains gamma * alpha * H(pi) > 0.
+    assert float(soft) > float(no_bonus) + 1e-3
+
+
 def test_sac_slate_continuous_gradient_step(batch):
     models = mlp_models.make_sac_slate_models(False, 2, **TINY)
     critic, actor = _q_params(models, batch.obs)
