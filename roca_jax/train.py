@@ -434,26 +434,36 @@ def main(argv=None) -> dict:
                "final_eval_return_mean": float(np.mean(final)),
                "final_eval_return_std": float(np.std(final)), "random_policy_return": baseline,
                "run_dir": run_dir}
-    for name in ("eval_success", "eval_success_unseen"):
-        if all(name in r for r in last):
-            values = np.array([r[name] for r in last])
-            summary[f"final_{name}_mean"] = float(values.mean())
-            summary[f"final_{name}_std"] = float(values.std())
-    if sweep:
-        summary["points"] = {label: {"final_eval_return_mean": float(final[index].mean()),
-                                     "final_eval_return_std": float(final[index].std())}
-                             for label, index in point_members.items()}
+    successes = {name: np.array([r[name] for r in last])
+                 for name in ("eval_success", "eval_success_unseen")
+                 if all(name in r for r in last)}
+    for name, values in successes.items():
+        summary[f"final_{name}_mean"] = float(values.mean())
+        summary[f"final_{name}_std"] = float(values.std())
+    # Per grid point (one point, "", without a sweep): its seeds' final numbers.
+    points = {}
     for label, index in point_members.items():
+        point = {"final_eval_return_mean": float(final[index].mean()),
+                 "final_eval_return_std": float(final[index].std())}
+        for name, values in successes.items():
+            point[f"final_{name}_mean"] = float(values[index].mean())
+            point[f"final_{name}_std"] = float(values[index].std())
+        points[label] = point
+    if sweep:
+        summary["points"] = points
+    for label, point in points.items():
         print(f"final evaluation return {label + ': ' if label else ''}"
-              f"{final[index].mean():+.3f} +- {final[index].std():.3f} over {num_seeds} "
-              f"seed(s); uniform random policy {baseline:+.3f}")
-    if "final_eval_success_mean" in summary:
-        line = (f"final success rate {summary['final_eval_success_mean']:.3f} +- "
-                f"{summary['final_eval_success_std']:.3f}")
-        if "final_eval_success_unseen_mean" in summary:
+              f"{point['final_eval_return_mean']:+.3f} +- {point['final_eval_return_std']:.3f} "
+              f"over {num_seeds} seed(s); uniform random policy {baseline:+.3f}")
+    for label, point in points.items():
+        if "final_eval_success_mean" not in point:
+            break
+        line = (f"final success rate {label + ': ' if label else ''}"
+                f"{point['final_eval_success_mean']:.3f} +- {point['final_eval_success_std']:.3f}")
+        if "final_eval_success_unseen_mean" in point:
             line += (f"; with unseen distractor colours "
-                     f"{summary['final_eval_success_unseen_mean']:.3f} +- "
-                     f"{summary['final_eval_success_unseen_std']:.3f} "
+                     f"{point['final_eval_success_unseen_mean']:.3f} +- "
+                     f"{point['final_eval_success_unseen_std']:.3f} "
                      f"({config.unseen_eval_episodes} episodes per seed)")
         print(line)
     return summary

@@ -145,6 +145,11 @@ def test_a_sweep_is_one_program_whose_points_equal_separate_runs(full_run, tmp_p
             assert x[key] == pytest.approx(y[key], rel=1e-5, abs=1e-7), key
     assert a[4]["alpha"] != pytest.approx(a[5]["alpha"])  # the two targets pull alpha apart
     assert set(swept["points"]) == {"target_entropy_coef=0.3", "target_entropy_coef=0.9"}
+    for point, row in zip(("target_entropy_coef=0.3", "target_entropy_coef=0.9"), a[4:6],
+                          strict=True):  # one seed: each point's final success is its row's
+        assert swept["points"][point]["final_eval_success_mean"] == pytest.approx(
+            row["eval_success"])
+        assert swept["points"][point]["final_eval_success_std"] == 0.0
     saved = json.load(open(tmp_path / "sweep" / "config.json"))
     assert saved["sweep"] == {"target_entropy_coef": [0.3, 0.9]}
     assert sorted(os.listdir(tmp_path / "sweep" / "tb")) == [
