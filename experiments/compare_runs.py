@@ -2,14 +2,18 @@
 
     python -m experiments.compare_runs RUN_DIR [RUN_DIR ...] --out DIR
         [--metric eval_return] [--label RUN_DIR=NAME] [--title TEXT]
+        [--seed N] [--max-steps STEPS]
 
 Each ``RUN_DIR`` is a folder written by ``python -m roca_jax.train`` (``config.json`` and
 ``metrics.jsonl``); a run with several seeds gives mean +- std over its seeds, a sweep one
 curve per grid point. Writes ``DIR/comparison.png`` (the curves), ``DIR/comparison.json``
 (per curve: ALGO, task, observations, seeds, the final and the best mean with the final
 standard deviation, at the last logged step) and ``DIR/comparison.md`` (the same as a table,
-best final mean first). This is how the paper's ablation figure on Navigation5x5 is drawn
-from the runs of ``make train ALGO=...`` (``experiments/results/NOTES.md`` lists the commands).
+best final mean first). ``--seed N`` keeps only seed N of every run (one-seed probes against
+the same seed of a several-seed run); ``--max-steps`` drops evaluations past that step, so
+runs of different lengths end at the same point. This is how the paper's ablation figure on
+Navigation5x5 is drawn from the runs of ``make train ALGO=...`` (``experiments/results/NOTES.md``
+lists the commands).
 """
 
 from __future__ import annotations
@@ -51,11 +55,23 @@ def summarise(rows: list[dict], metric: str) -> dict:
             "seeds": sum(r["env_steps"] == steps[-1] for r in rows)}
 
 
-def curves(run_dirs: list[str], metric: str, labels: dict[str, str]) -> list[dict]:
+def curves(run_dirs: list[str], metric: str, labels: dict[str, str], seed: int | None = None,
+           max_steps: float | None = None) -> list[dict]:
     out = []
     for run_dir in run_dirs:
         saved, rows = load_run(run_dir)
         config = saved["config"]
+        if seed is not None:
+            seeds = sorted({int(r.get("seed", 0)) for r in rows})
+            rows = [r for r in rows if int(r.get("seed", 0)) == seed]
+            if not rows:
+                raise ValueError(f"{run_dir} has no seed {seed}; it has seeds {seeds}")
+        if max_steps is not None:
+            first = min(r["env_steps"] for r in rows)
+            rows = [r for r in rows if r["env_steps"] <= max_steps]
+            if not rows:
+                raise ValueError(f"{run_dir} has no evaluation at or before --max-steps="
+                                 f"{max_steps:g}; its first is at {first:g}")
         if not all(metric in r for r in rows):
             raise ValueError(f"{run_dir} does not log {metric!r}")
         swept = list(saved.get("sweep", {}))
@@ -106,6 +122,10 @@ def main(argv=None) -> list[dict]:
                         help="logged metric to compare (eval_return, eval_success, ...)")
     parser.add_argument("--label", action="append", default=[], metavar="RUN_DIR=NAME")
     parser.add_argument("--title", default=None)
+    parser.add_argument("--seed", type=int, default=None,
+                        help="keep only this seed of every run")
+    parser.add_argument("--max-steps", type=float, default=None,
+                        help="drop evaluations after this many environment steps")
     args = parser.parse_args(argv)
     labels = {}
     for item in args.label:
@@ -114,7 +134,7 @@ def main(argv=None) -> list[dict]:
             parser.error(f"--label {item!r}: expected RUN_DIR=NAME with one of the run folders")
         labels[run_dir] = name
     try:
-        results = curves(args.run_dirs, args.metric, labels)
+        results = curves(args.run_dirs, args.metric, labels, args.seed, args.max_steps)
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
         raise SystemExit(2) from None

@@ -40,6 +40,25 @@ def test_curves_are_ranked_by_their_final_mean(tmp_path):
     assert text[5].startswith("| 2 | sac_slate |")
 
 
+def test_one_seed_and_a_step_limit_select_rows(tmp_path, capsys):
+    write_run(tmp_path / "three", "roca", [[-5.0, 1.0, 3.0], [-3.0, 2.0, 4.0], [0.0, 0.0, 9.0]])
+    write_run(tmp_path / "probe", "roca", [[-1.0, 5.0]])
+    results = main([str(tmp_path / "three"), str(tmp_path / "probe"), "--out",
+                    str(tmp_path / "cmp"), "--seed", "0", "--max-steps", "2000",
+                    "--label", f"{tmp_path / 'probe'}=probe"])
+    by_label = {r["label"]: r for r in results}
+    assert by_label["roca"]["mean"] == [-5.0, 1.0] and by_label["roca"]["seeds"] == 1
+    assert by_label["probe"]["final_mean"] == 5.0 and by_label["probe"]["final_step"] == 2000
+    with pytest.raises(SystemExit) as err:
+        main([str(tmp_path / "probe"), "--out", str(tmp_path / "cmp"), "--seed", "2"])
+    assert err.value.code == 2
+    assert "has no seed 2; it has seeds [0]" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main([str(tmp_path / "probe"), "--out", str(tmp_path / "cmp"), "--max-steps", "500"])
+    assert "no evaluation at or before --max-steps=500; its first is at 1000" in (
+        capsys.readouterr().err)
+
+
 def test_a_sweep_gives_one_curve_per_grid_point(tmp_path):
     path = tmp_path / "sweep"
     os.makedirs(path)
