@@ -259,6 +259,30 @@ def world_model_loss(
                   "transition_copy_loss": jax.lax.stop_gradient(copy)}
 
 
+def soft_bellman_target(
+    batch: Transition,
+    q_next: jax.Array,
+    log_prob: jax.Array,
+    alpha: jax.Array,
+    gamma: float,
+    entropy_backup: float | jax.Array = 1.0,
+    probs: jax.Array | None = None,
+) -> jax.Array:
+    """The critics' target ``y = r + gamma (1 - d) V(z')``, detached, from the target critics'
+    ``q_next [2, ...]`` at the next state and the policy's log-probabilities there.
+
+    Discrete (``probs`` and ``log_prob`` of every action, ``q_next [2, B, A]``): the exact
+    ``V = sum_a' pi(a'|z') [min_i Q_i(z', a') - w alpha log pi(a'|z')]``. Continuous
+    (``probs`` None; ``log_prob [B]`` of one draw ``a'``, ``q_next [2, B]``):
+    ``V = min_i Q_i(z', a') - w alpha log pi(a'|z')``. ``w = entropy_backup``: 1 is SAC's
+    soft backup, 0 backs up rewards only (:func:`critic_loss`). Shared by every critic loss.
+    """
+    soft_value = jnp.min(q_next, axis=0) - entropy_backup * alpha * log_prob
+    if probs is not None:
+        soft_value = jnp.sum(probs * soft_value, axis=-1)
+    return jax.lax.stop_gradient(batch.reward + gamma * (1.0 - batch.terminated) * soft_value)
+
+
 def critic_loss(
     value_params: Params,
     target_value_params: Params,
@@ -299,14 +323,15 @@ def critic_loss(
             (wm_params, target_wm_params, target_value_params, actor_params, log_alpha)
         )
     )
-    alpha = jnp.exp(log_alpha) * entropy_backup
+    alpha = jnp.exp(log_alpha)
 
     if models.discrete:
         probs, log_probs = _discrete_policy(models, actor_params, batch.next_obs)
         q_next = _double_q_all_actions(
             models, target_wm_params, target_value_params, batch.next_obs, gamma, shared_world_model
         )
-        soft_value = jnp.sum(probs * (jnp.min(q_next, axis=0) - alpha * log_probs), axis=-1)
+        target = soft_bellman_target(batch, q_next, log_probs, alpha, gamma, entropy_backup,
+                                     probs)
     else:
         next_action, next_log_prob = _sample_continuous(models, actor_params, batch.next_obs, key)
         q_next = double_q_values(
@@ -318,8 +343,7 @@ def critic_loss(
             gamma,
             shared_world_model,
         )
-        soft_value = jnp.min(q_next, axis=0) - alpha * next_log_prob
-    target = jax.lax.stop_gradient(batch.reward + gamma * (1.0 - batch.terminated) * soft_value)
+        target = soft_bellman_target(batch, q_next, next_log_prob, alpha, gamma, entropy_backup)
 
     q = double_q_values(
         models,

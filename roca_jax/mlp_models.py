@@ -42,7 +42,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from roca_jax.losses import Models, Transition, action_vector
+from roca_jax.losses import Models, Transition, action_vector, soft_bellman_target
 from roca_jax.networks import (
     LOG_STD_MAX,
     LOG_STD_MIN,
@@ -326,19 +326,19 @@ def direct_critic_loss(
     target_critic_params, actor_params, log_alpha = jax.lax.stop_gradient(
         (target_critic_params, actor_params, log_alpha)
     )
-    alpha = jnp.exp(log_alpha) * entropy_backup
+    alpha = jnp.exp(log_alpha)
     z_next = jax.lax.stop_gradient(batch.next_obs)
     z_next_target = z_next if target_next_obs is None else jax.lax.stop_gradient(target_next_obs)
     if models.discrete:
         probs, log_probs = _policy(models, actor_params, z_next)
         q_next = double_q_all_actions(models, target_critic_params, z_next_target)
-        soft_value = jnp.sum(probs * (jnp.min(q_next, axis=0) - alpha * log_probs), axis=-1)
+        target = soft_bellman_target(batch, q_next, log_probs, alpha, gamma, entropy_backup,
+                                     probs)
     else:
         mean, log_std = models.actor.apply(actor_params, z_next)
         next_action, next_log_prob = sample_tanh_gaussian(mean, log_std, key)
         q_next = double_q(models, target_critic_params, z_next_target, next_action)
-        soft_value = jnp.min(q_next, axis=0) - alpha * next_log_prob
-    target = jax.lax.stop_gradient(batch.reward + gamma * (1.0 - batch.terminated) * soft_value)
+        target = soft_bellman_target(batch, q_next, next_log_prob, alpha, gamma, entropy_backup)
     q = double_q(models, critic_params, batch.obs, action_vector(models, batch.action))
     loss = jnp.sum(jnp.mean(jnp.square(q - target), axis=-1))
     return loss, {"critic_loss": loss, "q1_mean": q[0].mean(), "q2_mean": q[1].mean(),
