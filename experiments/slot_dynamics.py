@@ -39,13 +39,12 @@ import sys
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 
 from experiments.common import write_result
 from roca_jax.cli import parse_overrides
 from roca_jax.config import make_config
 from roca_jax.losses import Transition, action_vector, init_params, predict, world_model_loss
-from roca_jax.trainer import make_train
+from roca_jax.trainer import _adam, _adam_step, make_train
 
 
 def collect(args):
@@ -217,8 +216,7 @@ def fit(trainer, config, d, steps: int, seed: int) -> list[dict]:
     held_static = jnp.asarray(d["static"][perm[cut:]])
     models, shared = trainer.models, config.shared_world_model
     wm, _, _ = init_params(models, jax.random.key(seed), train.obs[:1], shared)
-    opt = optax.adam(config.lr_world_model)
-    opt_state = opt.init(wm)
+    opt_state = _adam(config.lr_world_model).init(wm)
     batch_size, chunk = config.batch_size, max(1, steps // 10)
 
     def loss_fn(params, batch):
@@ -231,9 +229,8 @@ def fit(trainer, config, d, steps: int, seed: int) -> list[dict]:
             wm, opt_state = carry
             idx = jax.random.randint(k, (batch_size,), 0, cut)
             batch = jax.tree.map(lambda x: x[idx], train)
-            grads = jax.grad(lambda p: loss_fn(p, batch)[0])(wm)
-            updates, opt_state = opt.update(grads, opt_state, wm)
-            return (optax.apply_updates(wm, updates), opt_state), None
+            wm, opt_state, _ = _adam_step(loss_fn, wm, opt_state, batch)
+            return (wm, opt_state), None
         (wm, opt_state), _ = jax.lax.scan(body, (wm, opt_state), jax.random.split(key, chunk))
         return wm, opt_state
 
