@@ -108,6 +108,12 @@ def _same(have, want) -> bool:
     return bool(jnp.allclose(jnp.asarray(have, jnp.float32), jnp.float32(want)))
 
 
+def _span(value) -> tuple[float, float]:
+    """``(min, max)`` of a vmappable number: a scalar, or the stacked values of a sweep."""
+    values = jnp.asarray(value)
+    return float(jnp.min(values)), float(jnp.max(values))
+
+
 @struct.dataclass
 class TrainConfig:
     # ---------------------------------------------------------------- static
@@ -274,14 +280,13 @@ class TrainConfig:
             raise ValueError(f"slate_preset={self.slate_preset!r} is not one of "
                              f"{', '.join(map(repr, slate.PRESETS))}")
         for name in ("gamma", "tau"):
-            value = float(jnp.max(jnp.asarray(getattr(self, name))))
-            low = float(jnp.min(jnp.asarray(getattr(self, name))))
-            if not (0.0 < low and value <= 1.0):
+            low, high = _span(getattr(self, name))
+            if not (0.0 < low and high <= 1.0):
                 raise ValueError(f"{name}={getattr(self, name)!r} must lie in (0, 1]")
-        if float(jnp.min(jnp.asarray(self.init_alpha))) <= 0:
+        if _span(self.init_alpha)[0] <= 0:
             raise ValueError(f"init_alpha={self.init_alpha!r} must be positive")
-        backup = jnp.asarray(self.entropy_backup)
-        if not (float(jnp.min(backup)) >= 0.0 and float(jnp.max(backup)) <= 1.0):
+        low, high = _span(self.entropy_backup)
+        if not (low >= 0.0 and high <= 1.0):
             raise ValueError(f"entropy_backup={self.entropy_backup!r} must lie in [0, 1] "
                              "(1: SAC's soft backup, 0: rewards only)")
         return self
