@@ -6,6 +6,7 @@ import dataclasses
 import itertools
 import json
 import os
+import platform
 
 import jax
 
@@ -37,6 +38,22 @@ def request_gpu_determinism(deterministic: bool = True) -> bool:
         return False
     os.environ["XLA_FLAGS"] = f"{flags} {DETERMINISTIC_GPU_FLAG}".strip()
     return True
+
+
+def host_cpu(cpuinfo: str = "/proc/cpuinfo") -> str:
+    """The host CPU's model name (the first ``model name`` line of ``cpuinfo``), else
+    :func:`platform.processor`, else ``"unknown"``. Run folders record it: XLA compiles CPU
+    programs for the host's instruction set, so the same seed and config give other numbers
+    on another CPU model (NOTES "On another CPU")."""
+    try:
+        with open(cpuinfo) as f:
+            for line in f:
+                key, _, value = line.partition(":")
+                if key.strip() == "model name" and value.strip():
+                    return value.strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
 
 
 def read_run_config(run_dir: str) -> dict:

@@ -43,6 +43,7 @@ from roca_jax.checkpoint import Checkpointer
 from roca_jax.cli import (
     add_nondeterministic_argument,
     default_preset,
+    host_cpu,
     parse_overrides,
     parse_sweep,
     read_run_config,
@@ -359,7 +360,7 @@ def main(argv=None) -> dict:
                        "first_seed": first_seed, "sweep": sweep,
                        "slate_run_dir": None if slate_dir is None else os.path.abspath(
                            slate_dir),
-                       "device": jax.devices()[0].device_kind,
+                       "device": jax.devices()[0].device_kind, "host_cpu": host_cpu(),
                        "deterministic_gpu": deterministic}, f, indent=2)
         log.truncate(-1)
     jax.block_until_ready(runner)

@@ -6,6 +6,7 @@ import os
 import numpy as np
 import pytest
 
+from roca_jax.cli import host_cpu
 from roca_jax.train import main
 
 TINY = ["--set", "num_envs=4", "--set", "prefill_steps=16", "--set", "buffer_size=64",
@@ -37,6 +38,7 @@ def test_a_run_leaves_config_metrics_events_checkpoints_and_curve(full_run):
                                         "metrics.jsonl", "tb"]
     saved = json.load(open(path / "config.json"))
     assert saved["seeds"] == 2 and saved["config"]["task"] == "Navigation3x3"
+    assert saved["host_cpu"] == host_cpu() and saved["host_cpu"]
     r = rows(path)
     assert [(x["chunk"], x["seed"]) for x in r] == [(1, 0), (1, 1), (2, 0), (2, 1), (3, 0),
                                                      (3, 1)]
@@ -166,3 +168,12 @@ def test_a_damaged_run_config_is_named(tmp_path, capsys, text, message):
     assert stop.value.code == 2
     import re
     assert re.search(message, capsys.readouterr().err)
+
+
+def test_host_cpu_reads_the_first_model_name(tmp_path):
+    info = tmp_path / "cpuinfo"
+    info.write_text("processor\t: 0\nmodel name\t: AMD EPYC 9654 96-Core Processor\n"
+                    "processor\t: 1\nmodel name\t: Other\n")
+    assert host_cpu(str(info)) == "AMD EPYC 9654 96-Core Processor"
+    # Without a readable cpuinfo it falls back to the platform's name, never to nothing.
+    assert host_cpu(str(tmp_path / "missing")) != ""
