@@ -31,7 +31,7 @@ import numpy as np
 
 from roca_jax import ppo
 from roca_jax.checkpoint import Checkpointer
-from roca_jax.cli import parse_overrides
+from roca_jax.cli import host_cpu, parse_overrides
 from roca_jax.evaluation import run_encoded_episodes
 from roca_jax.run_log import RunLog, plot_curve
 
@@ -153,7 +153,8 @@ def run(args, config, env, env_params, num_seeds, first_seed, slate_dir, error, 
                        "seeds": num_seeds, "first_seed": first_seed, "sweep": {},
                        "slate_run_dir": None if slate_dir is None else os.path.abspath(
                            slate_dir),
-                       "device": jax.devices()[0].device_kind}, f, indent=2)
+                       "device": jax.devices()[0].device_kind, "host_cpu": host_cpu()},
+                      f, indent=2)
         log.truncate(-1)
     print(f"OCRL (PPO) on {config.task}: {num_seeds} seed(s), {ppo_config.num_updates} PPO "
           f"iterations of {ppo_config.num_envs} envs x {ppo_config.num_steps} steps, an "

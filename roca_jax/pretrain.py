@@ -46,6 +46,7 @@ from roca_jax.checkpoint import Checkpointer
 from roca_jax.cli import (
     add_nondeterministic_argument,
     default_preset,
+    host_cpu,
     parse_overrides,
     parse_sweep,
     read_run_config,
@@ -730,8 +731,8 @@ def main(argv=None) -> dict:
     else:
         with open(os.path.join(run_dir, "config.json"), "w") as f:
             json.dump({"config": json.loads(config.to_json()), "preset": preset,
-                       "device": device, "data": data_meta, "sweep": sweep,
-                       "seeds": num_seeds, "members_by": members_by,
+                       "device": device, "host_cpu": host_cpu(), "data": data_meta,
+                       "sweep": sweep, "seeds": num_seeds, "members_by": members_by,
                        "deterministic_gpu": deterministic}, f, indent=2)
         open(metrics_path, "w").close()
         for i, d in enumerate(member_dirs):

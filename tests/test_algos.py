@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 import envs
+from roca_jax.cli import host_cpu
 from roca_jax.config import ALGOS, ALGOS_NOT_WIRED, TrainConfig, make_config
 from roca_jax.train import main
 from roca_jax.trainer import make_train
@@ -212,7 +213,8 @@ def test_ocrl_from_the_command_line_writes_the_run_folder(tmp_path, capsys):
     rows = [json.loads(line) for line in open(run_dir / "metrics.jsonl")]
     assert [r["env_steps"] for r in rows] == [16, 32, 48]
     assert all(np.isfinite(r["eval_return"]) and np.isfinite(r["value_loss"]) for r in rows)
-    assert json.load(open(run_dir / "config.json"))["config"]["algo"] == "ocrl"
+    saved = json.load(open(run_dir / "config.json"))
+    assert saved["config"]["algo"] == "ocrl" and saved["host_cpu"] == host_cpu()
 
 
 def test_roca_cswm_has_the_papers_cswm_slot_count():

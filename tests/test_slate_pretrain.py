@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import slate_support
 
+from roca_jax.cli import host_cpu
 from roca_jax.pretrain import (
     Pretrainer,
     batch_indices,
@@ -57,6 +58,7 @@ def test_a_run_leaves_config_metrics_checkpoints_params_and_curves(runs):
                                         "metrics.jsonl", "params", "summary.json"]
     saved = json.load(open(path / "config.json"))
     assert saved["config"]["task"] == "Navigation3x3" and saved["preset"] == "quick"
+    assert saved["host_cpu"] == host_cpu()
     assert saved["data"]["train"] == 256 and saved["data"]["val"] == 64
     r = rows(path)
     assert [(x["kind"], x["step"]) for x in r] == [("train", 4), ("val", 4), ("train", 8),
