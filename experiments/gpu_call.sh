@@ -27,8 +27,9 @@
 #             about 8 min on an H100 at 1,430 steps/s for the three: LIMIT=560, or two
 #             calls); metrics, config, log back
 #   ORPIX=0   issue 6: ROCA from pixels on Object Reaching (VOYC), paper preset, 3 vmapped
-#             seeds, bf16 matmuls and replay, ORPIX_STEPS (default 1M, the paper's budget) per
-#             seed, the same checkpointing as NAVPIX (carry .whl_mujoco too)
+#             seeds, bf16 matmuls and replay, ORPIX_STEPS (default 300k: a run must finish on
+#             one machine, which goes back after 30 min held, and the paper's 1M would not)
+#             per seed, the same checkpointing as NAVPIX (carry .whl_mujoco too)
 #   PIXV_VARIANTS issue 6's probes: for each word FIELD=VALUE[,FIELD=VALUE] (default none),
 #             the Navigation5x5 run from pixels as NAVPIX with those --set values after
 #             PIXEL_SET, PIXV_STEPS (default 200k) per seed, in ../nav_pixv_<word, "=", ","
@@ -160,7 +161,7 @@ if [ "${STATE:-0}" = 1 ] && [ $(left) -gt 150 ]; then
   bring_back $R nav_state$SLUG
 fi
 [ "${NAVPIX:-1}" = 1 ] && pixel_run nav_pixels navigation5x5 ${NAVPIX_STEPS:-400000}
-[ "${ORPIX:-0}" = 1 ] && pixel_run or_pixels object_reaching ${ORPIX_STEPS:-1000000}
+[ "${ORPIX:-0}" = 1 ] && pixel_run or_pixels object_reaching ${ORPIX_STEPS:-300000}
 for v in ${PIXV_VARIANTS:-}; do
   SETS=""; for fv in ${v//,/ }; do SETS="$SETS --set $fv"; done
   pixel_run nav_pixv_${v//[=,.]/_} navigation5x5 ${PIXV_STEPS:-200000} $SETS || break
