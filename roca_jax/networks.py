@@ -42,7 +42,12 @@ class MLP(nn.Module):
     param_dtype: Dtype = jnp.float32
 
     @nn.compact
-    def __call__(self, x: jax.Array) -> jax.Array:
+    def __call__(self, x: jax.Array, reduce=None) -> jax.Array:
+        """``reduce``: None, or ``features [..., F] -> (pooled [..., F'], count [..., 1])``, a
+        weighted sum of rows with its summed weights. Since the last layer is affine,
+        ``sum_r w_r (x_r W + b) = (sum_r w_r x_r) W + (sum_r w_r) b``: with ``reduce`` the
+        MLP returns that pooled output, running the last matmul on the pooled rows only.
+        The parameters are the same either way."""
         for i, width in enumerate(self.hidden):
             x = nn.Dense(width, dtype=self.dtype, param_dtype=self.param_dtype, name=f"hidden_{i}")(
                 x
@@ -52,8 +57,34 @@ class MLP(nn.Module):
                     x
                 )
             x = nn.relu(x)
-        x = nn.Dense(self.out_dim, dtype=self.dtype, param_dtype=self.param_dtype, name="out")(x)
+        if reduce is None:
+            x = nn.Dense(self.out_dim, dtype=self.dtype, param_dtype=self.param_dtype,
+                         name="out")(x)
+        else:
+            x, count = reduce(x.astype(jnp.float32))
+            x = PooledDense(self.out_dim, dtype=self.dtype, param_dtype=self.param_dtype,
+                            name="out")(x, count)
         return x.astype(jnp.float32)
+
+
+class PooledDense(nn.Module):
+    """``x W + count b``: a Dense (the same ``kernel [F, out]`` and ``bias [out]``, initialised
+    as ``nn.Dense`` initialises them) applied to a sum of ``count`` rows, so that it equals
+    the sum of the Dense of each row. ``x: [..., F]``, ``count: [..., 1]`` -> ``[..., out]``."""
+
+    features: int
+    dtype: Dtype | None = None
+    param_dtype: Dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, x: jax.Array, count: jax.Array) -> jax.Array:
+        kernel = self.param("kernel", nn.initializers.lecun_normal(),
+                            (x.shape[-1], self.features), self.param_dtype)
+        bias = self.param("bias", nn.initializers.zeros_init(), (self.features,),
+                          self.param_dtype)
+        x, kernel = nn.dtypes.promote_dtype(x, kernel, dtype=self.dtype)
+        y = jax.lax.dot_general(x, kernel, (((x.ndim - 1,), (0,)), ((), ())))
+        return y.astype(jnp.float32) + count.astype(jnp.float32) * bias.astype(jnp.float32)
 
 
 def offdiagonal_pairs(num_slots: int) -> tuple[np.ndarray, np.ndarray]:
@@ -108,8 +139,11 @@ class GNN(nn.Module):
     ``z: [batch..., K, D]``, ``action: [batch..., A]`` or None -> ``[batch..., K, out_dim]``.
 
     Edge and node models are MLPs of ``num_layers`` hidden layers of width ``hidden``; the edge
-    output (the message) has width ``hidden``. With ``action_in_edges`` (``action_in_nodes``)
-    False, or ``action=None``, the action is not an input of the edge (node) model at all.
+    output (the message) has width ``hidden``. The edge MLP's last layer is affine, so it runs
+    on each receiver's summed edge features rather than on every edge (the same function, a
+    fifth fewer FLOPs per update at the paper's sizes; ``MLP``'s ``reduce``). With
+    ``action_in_edges`` (``action_in_nodes``) False, or ``action=None``, the action is not an
+    input of the edge (node) model at all.
     """
 
     out_dim: int
@@ -151,15 +185,27 @@ class GNN(nn.Module):
         (every ``w_ij = 1``; the sparse-interaction variants of :mod:`roca_jax.sparse` pass
         them)."""
         h = nn.relu(self.edge_in_norm(self.edge_preactivations(z, action)))
-        edges = self.edge_mlp(h)
-        if edge_weights is not None:
-            edges = edges * edge_weights[..., None].astype(edges.dtype)
         num_slots = z.shape[-2]
-        edges = edges.reshape(*edges.shape[:-2], num_slots, num_slots - 1, edges.shape[-1])
-        return edges.sum(axis=-2)
+
+        def per_receiver(x):  # [..., K (K - 1), F] -> [..., K, F]
+            return x.reshape(*x.shape[:-2], num_slots, num_slots - 1, x.shape[-1]).sum(axis=-2)
+
+        def reduce(features):
+            # The edge MLP's last layer is affine, so it runs once per receiver on the
+            # (weighted) sum of its incoming edges' features, not once per edge.
+            if edge_weights is None:
+                return per_receiver(features), jnp.float32(num_slots - 1)
+            w = edge_weights[..., None].astype(features.dtype)
+            return per_receiver(features * w), per_receiver(w)
+
+        return self.edge_mlp(h, reduce=reduce)
 
     def __call__(self, z: jax.Array, action: jax.Array | None = None,
-                 edge_weights: jax.Array | None = None) -> jax.Array:
+                 edge_weights: jax.Array | None = None, mean_over_slots: bool = False
+                 ) -> jax.Array:
+        """Node outputs ``[batch..., K, out_dim]``, or with ``mean_over_slots`` their mean
+        over the K slots, ``[batch..., out_dim]`` (the node MLP's last, affine layer then
+        runs once on the mean of its inputs instead of once per slot)."""
         msg = self.messages(z, action, edge_weights)
         use_action = action is not None and self.action_in_nodes
         batch = jnp.broadcast_shapes(
@@ -172,7 +218,10 @@ class GNN(nn.Module):
                 jnp.broadcast_to(action[..., None, :], (*batch, num_slots, action.shape[-1]))
             )
         parts.append(jnp.broadcast_to(msg, (*batch, *msg.shape[-2:])))
-        return self.node_mlp(jnp.concatenate(parts, axis=-1))
+        nodes = jnp.concatenate(parts, axis=-1)
+        if mean_over_slots:
+            return self.node_mlp(nodes, reduce=lambda f: (f.mean(axis=-2), jnp.float32(1)))
+        return self.node_mlp(nodes)
 
 
 class TransitionModel(nn.Module):
@@ -226,8 +275,8 @@ class _PooledGNN(nn.Module):
             self.dtype,
             self.param_dtype,
             name="gnn",
-        )(z, action)
-        return embed.mean(axis=-2)
+        )(z, action, mean_over_slots=True)
+        return embed
 
 
 def _trunk(model, z, action=None, action_in_edges=False, action_in_nodes=False):

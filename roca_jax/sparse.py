@@ -186,8 +186,10 @@ class SparseGNN(nn.Module):
             raise ValueError("edge_logits needs sparsity='srics'")
         return self.interaction(z, self._interaction_input(action))
 
-    def __call__(self, z: jax.Array, action: jax.Array | None = None) -> jax.Array:
-        return self.gnn(z, action, self.edge_weights(z, action))
+    def __call__(self, z: jax.Array, action: jax.Array | None = None,
+                 mean_over_slots: bool = False) -> jax.Array:
+        """``[batch..., K, out_dim]``, or their mean over slots (``GNN``'s ``mean_over_slots``)."""
+        return self.gnn(z, action, self.edge_weights(z, action), mean_over_slots)
 
 
 class SparseTransitionModel(nn.Module):
@@ -242,7 +244,7 @@ class _SparsePooledModel(nn.Module):
                                     param_dtype=self.param_dtype) for name, size in self.heads}
 
     def __call__(self, z, action=None):
-        pooled = self.trunk(z, action).mean(axis=-2)
+        pooled = self.trunk(z, action, mean_over_slots=True)
         return {name: mlp(pooled) for name, mlp in self.head_mlps.items()}
 
     def edge_logits(self, z, action=None):

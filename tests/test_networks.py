@@ -111,6 +111,57 @@ def test_messages_sum_edges_from_the_other_slots_only(inputs):
         assert np.abs(np.asarray(self_edge)).max() > 1e-2  # a leaked self-term would show
 
 
+@pytest.mark.parametrize("weighted", [False, True])
+def test_messages_equal_the_per_edge_mlp_summed_with_edge_weights(inputs, weighted):
+    # The edge MLP's last (affine) layer runs on each receiver's pooled edge features; the
+    # message must still be sum_j w_ij edge_mlp(h_ij), with the bias counted sum_j w_ij times.
+    z, action = inputs
+    gnn = GNN(out_dim=7, hidden=16, num_layers=2)
+    params = _init(gnn, z, action)
+    p = params["params"]
+    weights = (jnp.asarray(np.random.default_rng(1).uniform(0, 1, (B, K * (K - 1))),
+                           jnp.float32) if weighted else None)
+    msg = gnn.apply(params, z, action, weights, method=GNN.messages)
+    pre = gnn.apply(params, z, action, method=GNN.edge_preactivations)
+    h = jax.nn.relu(jax.vmap(jax.vmap(lambda x: _layer_norm(x, p["edge_in_norm"])))(pre))
+    per_edge = MLP([16], 16).apply({"params": p["edge_mlp"]}, h)  # [B, K (K - 1), 16]
+    w = np.ones((B, K * (K - 1))) if weights is None else np.asarray(weights)
+    expected = (np.asarray(per_edge, np.float64) * w[..., None]).reshape(B, K, K - 1, 16).sum(2)
+    np.testing.assert_allclose(msg, expected, atol=1e-5)
+    bias = np.asarray(p["edge_mlp"]["out"]["bias"])
+    assert np.abs(bias).max() > 1e-2  # a bias counted once instead of K - 1 times would show
+
+
+def test_mean_over_slots_equals_the_mean_of_the_node_outputs(inputs):
+    z, action = inputs
+    gnn = GNN(out_dim=7, **SMALL)
+    params = _init(gnn, z, action)
+    nodes = gnn.apply(params, z, action)
+    np.testing.assert_allclose(gnn.apply(params, z, action, mean_over_slots=True),
+                               np.asarray(nodes, np.float64).mean(axis=-2), atol=1e-5)
+    assert np.abs(np.asarray(params["params"]["node_mlp"]["out"]["bias"])).max() > 1e-2
+
+
+def _layer_norm(x, p, eps=1e-6):
+    mean, var = x.mean(-1, keepdims=True), x.var(-1, keepdims=True)
+    return (x - mean) / jnp.sqrt(var + eps) * p["scale"] + p["bias"]
+
+
+def test_pooled_last_layer_keeps_the_dense_parameters():
+    # The same parameters (names, shapes, initial values) with or without pooling, so
+    # checkpoints written before the pooled edge layer load and mean the same.
+    x = jnp.ones((2, 3, 4))
+    mlp = MLP([5], 6)
+    plain = mlp.init(jax.random.key(3), x)
+    pooled = mlp.init(jax.random.key(3), x, reduce=lambda f: (f.sum(-2), jnp.float32(3)))
+    assert jax.tree_util.tree_structure(plain) == jax.tree_util.tree_structure(pooled)
+    for a, b in zip(jax.tree_util.tree_leaves(plain), jax.tree_util.tree_leaves(pooled),
+                    strict=True):
+        np.testing.assert_array_equal(a, b)
+    summed = mlp.apply(plain, x, reduce=lambda f: (f.sum(-2), jnp.float32(3)))
+    np.testing.assert_allclose(summed, mlp.apply(plain, x).sum(-2), atol=1e-5)
+
+
 @pytest.mark.parametrize("with_action", [True, False])
 def test_factored_pairwise_dense_equals_dense_on_concatenation(inputs, with_action):
     z, action = inputs
