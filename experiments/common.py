@@ -6,7 +6,12 @@ import json
 
 
 def write_result(result: dict, path: str | None) -> dict:
-    """Write ``result`` as indented JSON to ``path`` (when given) and say so."""
+    """Write ``result`` as indented JSON to ``path`` (when given) and say so. The host's CPU
+    model is added as ``host_cpu`` (XLA compiles CPU programs for it, so a CPU timing or
+    number holds for that model only)."""
+    from roca_jax.cli import host_cpu
+
+    result = {**result, "host_cpu": result.get("host_cpu", host_cpu())}
     if path:
         with open(path, "w") as f:
             json.dump(result, f, indent=2)
