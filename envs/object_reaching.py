@@ -54,7 +54,10 @@ closed-form forward kinematics read off the same model (tested against MuJoCo).
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import importlib
+import io
 from pathlib import Path
 
 import jax
@@ -62,11 +65,25 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 from flax import struct
-from mujoco import mjx
 
 from envs import raycast
 from envs.environment import Environment
 from envs.spaces import Box
+
+
+def _import_mjx():
+    """``mujoco.mjx``, without the two lines it prints when the optional Warp backend is
+    not installed ("Failed to import warp: ..."): this environment runs MJX's JAX backend,
+    and the notice reads like an error to someone starting a run. Other output passes."""
+    with contextlib.redirect_stdout(io.StringIO()) as printed:
+        module = importlib.import_module("mujoco.mjx")
+    for line in printed.getvalue().splitlines():
+        if not line.startswith(("Failed to import warp:", "Failed to import mujoco_warp:")):
+            print(line)
+    return module
+
+
+mjx = _import_mjx()
 
 ASSET = Path(__file__).resolve().parent / "assets" / "trifinger.xml"
 

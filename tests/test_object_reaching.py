@@ -496,3 +496,17 @@ def test_gymnasium_env_checker_and_action_errors():
         vec.step(np.zeros((3, 3)))
     with pytest.raises(ValueError, match="not 2 actions"):
         vec.step(np.full((2, 3), 2.0))
+
+
+def test_importing_the_environment_prints_no_warp_notice():
+    # MJX prints "Failed to import warp: ..." when its optional Warp backend is missing; the
+    # environment runs the JAX backend, so that notice is filtered out of every run's output.
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    done = subprocess.run([sys.executable, "-c", "import envs.object_reaching; print('ok')"],
+                          capture_output=True, text=True, check=True,
+                          cwd=Path(__file__).resolve().parents[1])
+    assert done.stdout == "ok\n"
+    assert "Failed to import" not in done.stderr
