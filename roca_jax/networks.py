@@ -70,7 +70,8 @@ class MLP(nn.Module):
 class PooledDense(nn.Module):
     """``x W + count b``: a Dense (the same ``kernel [F, out]`` and ``bias [out]``, initialised
     as ``nn.Dense`` initialises them) applied to a sum of ``count`` rows, so that it equals
-    the sum of the Dense of each row. ``x: [..., F]``, ``count: [..., 1]`` -> ``[..., out]``."""
+    the sum of the Dense of each row. ``x: [..., F]``, ``count: [..., 1]`` or a scalar ->
+    ``[..., out]``."""
 
     features: int
     dtype: Dtype | None = None
@@ -140,8 +141,8 @@ class GNN(nn.Module):
 
     Edge and node models are MLPs of ``num_layers`` hidden layers of width ``hidden``; the edge
     output (the message) has width ``hidden``. The edge MLP's last layer is affine, so it runs
-    on each receiver's summed edge features rather than on every edge (the same function, a
-    fifth fewer FLOPs per update at the paper's sizes; ``MLP``'s ``reduce``). With
+    on each receiver's summed edge features rather than on every edge (the same function,
+    about a quarter fewer FLOPs per update at the paper's sizes; ``MLP``'s ``reduce``). With
     ``action_in_edges`` (``action_in_nodes``) False, or ``action=None``, the action is not an
     input of the edge (node) model at all.
     """
