@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import json
 import os
 import sys
 import time
@@ -27,6 +26,7 @@ from PIL import Image
 
 import envs
 from envs.object_reaching_scripted import rollout, scripted_policy, uniform_policy
+from experiments.common import write_result
 
 SCALE = 3  # figure pixels per observation pixel
 
@@ -135,10 +135,7 @@ def main(argv=None) -> dict:
         "figures": {"start_frames": start_path, "scripted_rollout": strip_path,
                     "scripted_rollout_steps": length, "scripted_rollout_success": success},
     }
-    with open(out_path, "w") as f:
-        json.dump(result, f, indent=2)
-    print(f"wrote {out_path}")
-    return result
+    return write_result(result, out_path)
 
 
 if __name__ == "__main__":

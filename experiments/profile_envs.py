@@ -11,14 +11,13 @@ cannot drop the work. Prints environments per second for each part.
 from __future__ import annotations
 
 import argparse
-import json
 
 import jax
 import jax.numpy as jnp
 
 import envs
 from envs.shapes2d import packed_colors
-from experiments.common import time_call
+from experiments.common import time_call, write_result
 
 
 def profile_size(env, params, n: int, T: int) -> list[dict]:
@@ -149,9 +148,7 @@ def main(argv=None):
     results = []
     for n in args.sizes:
         results += profile_size(env, params, n, T)
-    if args.out:
-        with open(args.out, "w") as f:
-            json.dump({"device": jax.devices()[0].device_kind, "results": results}, f, indent=2)
+    write_result({"device": jax.devices()[0].device_kind, "results": results}, args.out)
 
 
 if __name__ == "__main__":
