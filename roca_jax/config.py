@@ -19,6 +19,10 @@ temperature nor, for discrete tasks, more than the target's coefficient):
 * continuous tasks (Object Reaching): target entropy ``target_entropy`` = -dim(A) = -3 (the
   reference's value, SAC's usual heuristic), initial alpha 1.0 -- the authors' continuous
   prototype starts there (the SAC library default), so both presets keep it.
+
+The critics' target (``entropy_backup``): SAC's soft backup (the paper's eq. 2) everywhere
+except the ``paper`` preset's discrete tasks, which back up rewards only (``PAPER_DISCRETE``,
+measured on Navigation5x5).
 """
 
 from __future__ import annotations
@@ -440,7 +444,23 @@ def task_preset(task: str, preset: str) -> dict:
     facts = TASKS.get(task)
     if facts is not None and facts["action_space"] == "continuous":
         out.update(target_entropy=-float(facts["action_size"]), init_alpha=1.0)
+    elif facts is not None and preset == "paper":
+        out.update(PAPER_DISCRETE)
     return out
+
+
+#: What the ``paper`` preset sets for the discrete tasks beyond :data:`PRESETS`: the critics'
+#: target backs up rewards only (``entropy_backup=0``), a departure from the paper's eq. 2
+#: (SAC's soft backup). With the soft backup and the paper's target entropy (0.6 log 16),
+#: ROCA:state solves Navigation5x5 by 95k steps and unlearns it from 105k on every seed: once
+#: ``alpha x H`` passes the 0.01 step cost, finishing an episode forfeits more entropy bonus
+#: than the goal pays. Backing up rewards only, the same three seeds are solved at 175k-205k
+#: (success 1.00 on each; experiments/results/navigation5x5_state_entropy_backup0_h100_200k,
+#: NOTES "Session 29 on the GPU"). The actor and temperature losses keep the entropy, so
+#: exploration is the paper's. ``--set entropy_backup=1`` restores eq. 2. Object Reaching
+#: keeps eq. 2: its continuous entropy target (-3) gives a log-density bonus of either sign
+#: and no such collapse has been measured there.
+PAPER_DISCRETE = dict(entropy_backup=0.0)
 
 
 def make_config(task: str, preset: str = "paper", **overrides) -> TrainConfig:
