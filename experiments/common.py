@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 
 def write_result(result: dict, path: str | None) -> dict:
@@ -14,9 +15,21 @@ def write_result(result: dict, path: str | None) -> dict:
     result = {**result, "host_cpu": result.get("host_cpu", host_cpu())}
     if path:
         with open(path, "w") as f:
-            json.dump(result, f, indent=2)
+            # Strict JSON: a number that could not be had (NaN, infinite) is written as null,
+            # which every JSON reader takes, where Python's NaN token is not JSON.
+            json.dump(_finite_or_none(result), f, indent=2, allow_nan=False)
         print(f"wrote {path}")
     return result
+
+
+def _finite_or_none(x):
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _finite_or_none(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_finite_or_none(v) for v in x]
+    return x
 
 
 def time_call(fn, *args, repeats: int) -> tuple[float, float]:

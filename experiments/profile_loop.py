@@ -133,13 +133,14 @@ def profile(trainer, seeds: int, iters: int, repeats: int) -> tuple[dict, dict, 
     pieces.update(env_step=(env_step, runner), update=(update, (runner.train, runner.buffer)),
                   train_step=(train_step, runner))
     out, gflop, gbytes = {}, {}, {}
+    fused = "unfused" if cost_source() == "lowered" else "fused"
     for name, (fn, carry) in pieces.items():
         gflop[name], gbytes[name] = call_cost(jax.vmap(fn), carry, keys, configs)
         f = scanned(fn, iters)
         seconds = time_chained(lambda x, f=f: f(x, keys, configs), carry, repeats)
         out[name] = 1e3 * seconds / iters
         print(f"  {name:15s} {out[name]:9.3f} ms per call, {gflop[name]:8.1f} GFLOP "
-              f"({gflop[name] / out[name]:6.2f} TFLOP/s), {gbytes[name]:8.2f} GB unfused "
+              f"({gflop[name] / out[name]:6.2f} TFLOP/s), {gbytes[name]:8.2f} GB {fused} "
               f"(at most {gbytes[name] / out[name] * 1e3:7.1f} GB/s)", flush=True)
     evaluate = jax.vmap(lambda r, k: trainer.evaluate(trainer.policy_params(r.train), k))
     gflop["evaluate"], gbytes["evaluate"] = call_cost(evaluate, runner, keys)
@@ -147,7 +148,7 @@ def profile(trainer, seeds: int, iters: int, repeats: int) -> tuple[dict, dict, 
     seconds = time_call(lambda r: evaluate_jit(r, keys), runner, repeats=repeats)[1]
     out["evaluate"] = 1e3 * seconds
     print(f"  {'evaluate':15s} {out['evaluate']:9.3f} ms per call, {gflop['evaluate']:8.1f} "
-          f"GFLOP and {gbytes['evaluate']:.2f} GB unfused in a loop step", flush=True)
+          f"GFLOP and {gbytes['evaluate']:.2f} GB {fused} in a loop step", flush=True)
     return out, gflop, gbytes
 
 
@@ -158,11 +159,29 @@ def call_cost(fn, *args) -> tuple[float, float]:
     moves). A loop's body counts once: for ``env_step`` one chunk of the reset rows'
     encoding (``reset_encode_rows``), for ``train_step`` one update whatever
     ``updates_per_step`` is (the paper presets have 1), for ``evaluate`` one step of its
-    episodes."""
-    cost = jax.jit(fn).lower(*args).cost_analysis()
+    episodes.
+
+    The GPU backend gives no count for a lowered program (session 29's H100 profile came back
+    all NaN), so there the count is taken from the compiled program: the same operations
+    after optimisation, and the bytes after fusion, which are no longer an upper bound but
+    what the fused kernels move by XLA's model. ``cost_source`` in the result says which."""
+    flops, nbytes = _cost(jax.jit(fn).lower(*args).cost_analysis())
+    if flops != flops:  # NaN: the lowered program carries no count on this backend
+        flops, nbytes = _cost(jax.jit(fn).lower(*args).compile().cost_analysis())
+    return flops / 1e9, nbytes / 1e9
+
+
+def cost_source() -> str:
+    """Where :func:`call_cost` counts on the default backend: "lowered" (before fusion) on the
+    CPU, "compiled" (after it) where the lowered program has no count."""
+    flops, _ = _cost(jax.jit(lambda x: x @ x).lower(jax.numpy.ones((4, 4))).cost_analysis())
+    return "lowered" if flops == flops else "compiled"
+
+
+def _cost(cost) -> tuple[float, float]:
     cost = (cost[0] if isinstance(cost, list) else cost) or {}
-    return (float(cost.get("flops", float("nan"))) / 1e9,
-            float(cost.get("bytes accessed", float("nan"))) / 1e9)
+    return (float(cost.get("flops", float("nan"))),
+            float(cost.get("bytes accessed", float("nan"))))
 
 
 def main(argv=None) -> dict:
@@ -207,7 +226,7 @@ def main(argv=None) -> dict:
                   sys.argv[1:] if argv is None else argv),
               "task": c.task, "obs": args.obs, "preset": args.preset, "seeds": args.seeds,
               "overrides": overrides, "ms_per_call": ms, "gflop_per_call": gflop,
-              "gb_accessed_unfused_per_call": gbytes,
+              "gb_accessed_unfused_per_call": gbytes, "cost_source": cost_source(),
               "iters_per_eval": c.iters_per_eval, "interval_s": interval / 1e3,
               "shares": shares, "env_steps_per_s": steps_per_s}
     return write_result(result, args.out)
