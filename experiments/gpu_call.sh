@@ -189,7 +189,10 @@ if [ "${NAV:-1}" = 1 ] && [ $(left) -gt 150 ]; then
   st "nav paper-schedule chunk $RES time-limit $TL"
   python3 -m roca_jax.pretrain --task navigation5x5 --preset paper $RES --set eval_every=5000 --set checkpoint_every=5000 --set log_every=1000 --run-dir $R --data-root ../slate_data --time-limit $TL 2>&1 | grep -v "^\s*$" | tail -30 | tee $OUT/slate_nav_chunk.txt
   newest=$(ls $R/checkpoints 2>/dev/null | grep -E '^[0-9]+$' | sort -n | tail -1)
-  tar -C .. -cf $OUT/slate_nav_paper.tar --exclude="slate_nav_paper/checkpoints" slate_nav_paper $( [ -n "$newest" ] && echo slate_nav_paper/checkpoints/$newest )
+  # Two steps: an --exclude also drops the paths named after it (session 29 lost the
+  # checkpoint that way), so the newest checkpoint is appended without one.
+  tar -C .. -cf $OUT/slate_nav_paper.tar --exclude="slate_nav_paper/checkpoints" slate_nav_paper
+  if [ -n "$newest" ]; then tar -C .. -rf $OUT/slate_nav_paper.tar slate_nav_paper/checkpoints/$newest; fi
   ls -la $OUT/slate_nav_paper.tar
 fi
 st done
