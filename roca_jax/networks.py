@@ -99,6 +99,28 @@ def offdiagonal_pairs(num_slots: int) -> tuple[np.ndarray, np.ndarray]:
     return receivers, senders
 
 
+def offdiagonal(pairwise: jax.Array, axis: int = -2) -> jax.Array:
+    """The off-diagonal entries of ``pairwise: [..., K, K, *rest]`` (pair axes at ``axis - 1``
+    and ``axis``), receiver-major as :func:`offdiagonal_pairs`: ``[..., K * (K - 1), *rest]``.
+
+    Built from a reshape and two slices, not from a gather by the pair indices: the diagonal
+    of a row-major ``K x K`` block sits at flat positions ``i (K + 1)``, so dropping the first
+    entry and viewing the remaining ``K^2 - 1`` as ``(K - 1) x (K + 1)`` puts every diagonal
+    entry but the first in the last column. A gather's gradient is a scatter-add, which
+    XLA's deterministic GPU kernels (``--xla_gpu_deterministic_ops``, on by default here)
+    serialise; a slice's gradient is a pad."""
+    axis = axis % pairwise.ndim
+    k = pairwise.shape[axis]
+    if pairwise.shape[axis - 1] != k:
+        raise ValueError(f"offdiagonal needs a square pair block, got shape {pairwise.shape}")
+    lead, rest = pairwise.shape[: axis - 1], pairwise.shape[axis + 1:]
+    flat = pairwise.reshape(*lead, k * k, *rest)
+    tail = jax.lax.slice_in_dim(flat, 1, k * k, axis=axis - 1)
+    grid = tail.reshape(*lead, k - 1, k + 1, *rest)
+    kept = jax.lax.slice_in_dim(grid, 0, k, axis=axis)
+    return kept.reshape(*lead, k * (k - 1), *rest)
+
+
 class PairwiseDense(nn.Module):
     """First edge layer: a Dense on ``concat(z_i, z_j, a)`` for every ordered pair i != j.
 
@@ -124,10 +146,10 @@ class PairwiseDense(nn.Module):
         )
         bias = self.param("bias", nn.initializers.zeros_init(), (self.features,), self.param_dtype)
         z, kernel, bias = nn.dtypes.promote_dtype(z, kernel, bias, dtype=self.dtype)
-        receivers, senders = offdiagonal_pairs(z.shape[-2])
         receiver_proj = z @ kernel[:slot_dim] + bias
         sender_proj = z @ kernel[slot_dim : 2 * slot_dim]
-        pre = receiver_proj[..., receivers, :] + sender_proj[..., senders, :]
+        # [..., K, 1, F] + [..., 1, K, F]: every (receiver, sender) pair, then the i != j ones.
+        pre = offdiagonal(receiver_proj[..., :, None, :] + sender_proj[..., None, :, :])
         if action is not None:
             (action,) = nn.dtypes.promote_dtype(action, dtype=kernel.dtype)
             pre = pre + (action @ kernel[2 * slot_dim :])[..., None, :]

@@ -674,6 +674,25 @@ class DecoderBlock(nn.Module):
         return x + nn.Dropout(self.dropout)(y, deterministic=deterministic)
 
 
+class OneHotEmbed(nn.Module):
+    """``nn.Embed``'s parameter (``embedding [num_embeddings, features]``) and lookup, as a
+    product with the tokens' one-hot rows. The values are the same (each output row is one
+    table row times 1, at full float32 precision), but its gradient is a matrix product
+    instead of the scatter-add a gather's gradient is, which XLA's deterministic GPU
+    kernels serialise."""
+
+    num_embeddings: int
+    features: int
+    embedding_init: Any = nn.initializers.normal(1.0)
+
+    @nn.compact
+    def __call__(self, tokens: jax.Array) -> jax.Array:
+        table = self.param("embedding", self.embedding_init,
+                           (self.num_embeddings, self.features))
+        one_hot = jax.nn.one_hot(tokens, self.num_embeddings, dtype=table.dtype)
+        return jnp.matmul(one_hot, table, precision=jax.lax.Precision.HIGHEST)
+
+
 class TokenDecoder(nn.Module):
     """Autoregressive transformer over the dVAE's tokens, conditioned on projected slots.
 
@@ -708,8 +727,8 @@ class TokenDecoder(nn.Module):
             dict_init, pos_init, bos_init = (_xavier, nn.initializers.truncated_normal(0.02),
                                              _xavier)
             gain = 1.0
-        embed = nn.Embed(self.vocab_size, d, embedding_init=dict_init,
-                         name="dictionary")(tokens[:, :-1])
+        embed = OneHotEmbed(self.vocab_size, d, embedding_init=dict_init,
+                            name="dictionary")(tokens[:, :-1])
         bos = self.param("bos", bos_init, (1, 1, d))
         x = jnp.concatenate([jnp.broadcast_to(bos, (b, 1, d)), embed], axis=1)
         pos = self.param("positions", pos_init, (1, self.num_tokens, d))

@@ -137,7 +137,9 @@ def slate_loss(params: Params, batch: dict, key, config: SlateConfig, step,
     )
     dvae_mse = jnp.sum(jnp.square(images - out["recon"])) / b
     log_probs = jax.nn.log_softmax(out["logits"], axis=-1)
-    picked = jnp.take_along_axis(log_probs, out["tokens"][..., None], axis=-1)
+    # The target tokens' log-probabilities by a one-hot product, not take_along_axis: the same
+    # sum, and a gradient without the scatter-add that deterministic GPU kernels serialise.
+    picked = log_probs * jax.nn.one_hot(out["tokens"], log_probs.shape[-1], dtype=log_probs.dtype)
     cross_entropy = -jnp.sum(picked) / b
     loss = dvae_mse + cross_entropy
     metrics = {"loss": loss, "dvae_mse": dvae_mse, "cross_entropy": cross_entropy, "tau": tau}

@@ -54,7 +54,7 @@ from roca_jax.networks import (
     LOG_STD_MIN,
     MLP,
     PairwiseDense,
-    offdiagonal_pairs,
+    offdiagonal,
 )
 
 Dtype = Any
@@ -85,8 +85,7 @@ class SparseConfig:
 def pair_weights(object_weights: jax.Array) -> jax.Array:
     """``w_i w_j`` for every ordered pair i != j: ``[batch..., K] -> [batch..., K (K - 1)]``
     (receiver-major, as :func:`roca_jax.networks.offdiagonal_pairs`)."""
-    receivers, senders = offdiagonal_pairs(object_weights.shape[-1])
-    return object_weights[..., receivers] * object_weights[..., senders]
+    return offdiagonal(object_weights[..., :, None] * object_weights[..., None, :], axis=-1)
 
 
 def sample_edges(logits: jax.Array, key: jax.Array | None,

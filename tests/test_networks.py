@@ -19,6 +19,7 @@ from roca_jax.networks import (
     TransitionModel,
     ValueModel,
     deterministic_action,
+    offdiagonal,
     offdiagonal_pairs,
     sample_tanh_gaussian,
 )
@@ -64,6 +65,35 @@ def test_offdiagonal_pairs_are_receiver_major_without_self_pairs():
     receivers, senders = offdiagonal_pairs(3)
     np.testing.assert_array_equal(receivers, [0, 0, 1, 1, 2, 2])
     np.testing.assert_array_equal(senders, [1, 2, 0, 2, 0, 1])
+
+
+@pytest.mark.parametrize("k", [1, 2, 3, 6, 7])
+def test_offdiagonal_takes_the_pairs_in_offdiagonal_pairs_order_without_a_gather(k):
+    receivers, senders = offdiagonal_pairs(k)
+    x = jnp.arange(2 * k * k * 3, dtype=jnp.float32).reshape(2, k, k, 3)
+    np.testing.assert_array_equal(offdiagonal(x), x[:, receivers, senders])
+    scalars = x[..., 0]  # pair axes last (axis=-1), as for edge weights
+    np.testing.assert_array_equal(offdiagonal(scalars, axis=-1), scalars[:, receivers, senders])
+    # Its gradient puts each pair's cotangent back on its (i, j) entry and zero on the diagonal.
+    grad = jax.grad(lambda x: jnp.sum(offdiagonal(x) * jnp.arange(1.0, 1 + 3 * k * (k - 1))
+                                      .reshape(k * (k - 1), 3)))(x)
+    expected = np.zeros((2, k, k, 3), np.float32)
+    expected[:, receivers, senders] = np.arange(1.0, 1 + 3 * k * (k - 1)).reshape(-1, 3)
+    np.testing.assert_array_equal(grad, expected)
+    # No gather forward, no scatter backward: what the deterministic GPU kernels serialise.
+    program = str(jax.make_jaxpr(jax.grad(lambda x: offdiagonal(x).sum()))(x))
+    assert "gather" not in program and "scatter" not in program
+    with pytest.raises(ValueError, match=r"square pair block, got shape \(2, 3, 4\)"):
+        offdiagonal(jnp.zeros((2, 3, 4)), axis=-1)
+
+
+def test_pairwise_dense_gradient_has_no_gather_or_scatter(inputs):
+    z, action = inputs
+    layer = PairwiseDense(8)
+    params = layer.init(jax.random.key(0), z, action)
+    program = str(jax.make_jaxpr(jax.grad(
+        lambda p: layer.apply(p, z, action).sum()))(params))
+    assert "gather" not in program and "scatter" not in program
 
 
 def test_slot_permutation_equivariance_and_invariance(inputs):

@@ -4,6 +4,7 @@ attention semantics, preprocessing, and the configuration presets."""
 import dataclasses
 import json
 
+import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -441,3 +442,26 @@ def test_bfloat16_convolutions_keep_float32_parameters_and_outputs_close_to_floa
                                          "'bfloat16'"):
         base.replace(conv_dtype="float16").validate()
     assert SlateConfig.from_json(base.to_json()).conv_dtype == "float32"
+
+
+def test_one_hot_embed_is_nn_embed_with_a_gradient_free_of_scatters():
+    from roca_jax.slate import OneHotEmbed
+
+    tokens = jnp.array([[0, 3, 3, 1], [2, 2, 0, 3]])
+    ours, flax_embed = OneHotEmbed(4, 5), nn.Embed(4, 5, embedding_init=nn.initializers.normal(1.0))
+    params = ours.init(jax.random.key(0), tokens)
+    assert jax.tree.map(jnp.shape, params) == {"params": {"embedding": (4, 5)}}
+    np.testing.assert_array_equal(params["params"]["embedding"],
+                                  flax_embed.init(jax.random.key(0), tokens)["params"]["embedding"])
+    np.testing.assert_array_equal(ours.apply(params, tokens), flax_embed.apply(params, tokens))
+    weights = jnp.arange(40.0).reshape(2, 4, 5)
+
+    def loss(module, p):
+        return jnp.sum(module.apply(p, tokens) * weights)
+
+    grad = jax.grad(lambda p: loss(ours, p))(params)["params"]["embedding"]
+    np.testing.assert_allclose(grad, jax.grad(lambda p: loss(flax_embed, p))(params)["params"]
+                               ["embedding"], rtol=1e-6)
+    np.testing.assert_allclose(grad[3], weights[0, 1] + weights[0, 2] + weights[1, 3])
+    program = str(jax.make_jaxpr(jax.grad(lambda p: loss(ours, p)))(params))
+    assert "gather" not in program and "scatter" not in program
