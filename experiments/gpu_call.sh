@@ -39,6 +39,11 @@
 #             seed, in ../abl_ALGO (with PIX_SEED, ../abl_ALGO_sS)
 #   LBENCH=0  issue 6's whole-loop benchmark from pixels (bench_updates --loop-only, 1 and 8
 #             seeds)
+#   PROBE=0   issue 6's question whether the slots carry the state: experiments.state_probe
+#             (Navigation5x5, paper preset, --fresh, --train-envs 3 7 14), PROBE_STEPS
+#             (default 8192) random-policy steps of the 16 environments, PROBE_FIT (default
+#             10000) fit steps, PROBE_SET (e.g. "--set slate_preinit_iterations=1"); JSON and
+#             log back as state_probe<PROBE_SET's words joined by "_">.json/.txt
 #   NAVS=0    issue 5: Navigation5x5 SLATE, paper sizes, the committed encoder's 20k-step short
 #             schedule (warm-up 2k, temperature over 10k), once per word of NAVS_VARIANTS
 #             (default "lr_encoder=3e-4"; each word FIELD=VALUE[,FIELD=VALUE]) in
@@ -180,6 +185,11 @@ fi
 if [ "${LBENCH:-0}" = 1 ] && [ $(left) -gt 150 ]; then
   st "whole loop from pixels, 1 and 8 seeds"
   timeout $(( $(left) - 10 )) python3 -m experiments.bench_updates --loop-only --obs slots --seeds 1 8 --dtypes bfloat16 --repeats 2 --out $OUT/bench_loop_pixels.json 2>&1 | tail -8 | tee $OUT/bench_loop_pixels.txt
+fi
+if [ "${PROBE:-0}" = 1 ] && [ $(left) -gt 120 ]; then
+  SLUG=$(echo "${PROBE_SET:-}" | sed 's/--set//g; s/[^A-Za-z0-9]\+/_/g; s/_$//')
+  st "state_probe ${PROBE_SET:-} (limit $(( $(left) - 20 )) s)"
+  timeout $(( $(left) - 20 )) python3 -m experiments.state_probe --steps ${PROBE_STEPS:-8192} --fit-steps ${PROBE_FIT:-10000} --fresh --train-envs 3 7 14 ${PROBE_SET:-} --out $OUT/state_probe$SLUG.json 2>&1 | tee $OUT/state_probe$SLUG.txt | grep -E "environments|fit steps" | tail -40
 fi
 if [ "${NAV:-1}" = 1 ] && [ $(left) -gt 150 ]; then
   R=../slate_nav_paper
