@@ -23,7 +23,7 @@ import sys
 import jax
 import jax.numpy as jnp
 
-from experiments.common import time_call, write_result
+from experiments.common import cost_counts, time_call, write_result
 from roca_jax.cli import add_nondeterministic_argument, request_gpu_determinism
 from roca_jax.config import make_config, stack_configs
 from roca_jax.losses import Transition, make_models
@@ -75,9 +75,7 @@ def bench_updates(args, dtype_name: str, seeds: int, iters: int):
     seconds = time_call(fn, ts, buf, keys, cfg, repeats=3)[1] / iters
     single = jax.jit(lambda ts, buf, key: trainer.update(ts, buf, key, trainer.config)[0])
     one = jax.tree.map(lambda x: x[0], (ts, buf))
-    cost = single.lower(*one, keys[0]).compile().cost_analysis()
-    cost = cost[0] if isinstance(cost, list) else cost
-    return seconds, float(cost.get("flops", float("nan")))
+    return seconds, cost_counts(single.lower(*one, keys[0]).compile().cost_analysis())[0]
 
 
 def bench_loop(seeds: int, dtype_name: str, obs_mode: str = "state", repeats: int = 3,

@@ -32,6 +32,14 @@ def _finite_or_none(x):
     return x
 
 
+def cost_counts(cost) -> tuple[float, float]:
+    """``(FLOP, bytes accessed)`` from a jitted program's ``cost_analysis()`` (a dict, a list
+    of one dict, or None where the backend gives no count); NaN for a count that is missing."""
+    cost = (cost[0] if isinstance(cost, list) else cost) or {}
+    return (float(cost.get("flops", float("nan"))),
+            float(cost.get("bytes accessed", float("nan"))))
+
+
 def time_call(fn, *args, repeats: int) -> tuple[float, float]:
     """``(seconds of the first call, compile included; median seconds of ``repeats`` more)``,
     each call waited for with ``jax.block_until_ready``."""

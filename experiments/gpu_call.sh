@@ -63,6 +63,8 @@ T0=$(date +%s); LIMIT=${LIMIT:-570}
 FINAL_OUT=$OUT; rm -rf ../res; mkdir -p ../res; OUT=$(cd ../res && pwd)
 st() { echo "[$(( $(date +%s) - T0 ))s $(date -u +%H:%M:%S)] $*" | tee -a $OUT/stamps.txt; }
 left() { echo $(( LIMIT - ( $(date +%s) - T0 ) )); }
+# slug "--set a=1 --set b=2": a folder or file suffix from --set words ("_a_1_b_2")
+slug() { echo "$1" | sed 's/--set//g; s/[^A-Za-z0-9]\+/_/g; s/_$//'; }
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > $OUT/card.txt; cat $OUT/card.txt
 python3 -c "import jax, sys; print(jax.__version__, jax.devices(), sys.version.split()[0])" | tee -a $OUT/card.txt
 if grep -q H100 $OUT/card.txt && [ "${BENCH:-1}" = 1 ]; then
@@ -159,7 +161,7 @@ pixel_run() {
 }
 if [ "${STATE:-0}" = 1 ] && [ $(left) -gt 150 ]; then
   # One folder per STATE_SET, so that a warm machine never resumes another config's run.
-  SLUG=$(echo "${STATE_SET:-}" | sed 's/--set//g; s/[^A-Za-z0-9]\+/_/g; s/_$//')
+  SLUG=$(slug "${STATE_SET:-}")
   R=../nav_state$SLUG; TL=$(( $(left) - 40 )); RES=$(resume_flag $R)
   st "navigation5x5 state ${STATE_SET:-} $RES, time-limit $TL"
   timeout $(( $(left) - 15 )) python3 -m roca_jax.train --task navigation5x5 --obs state --preset paper --seeds ${STATE_SEEDS:-3} --seed ${STATE_SEED:-0} $RES --steps ${STATE_STEPS:-200000} --set buffer_size=${STATE_STEPS:-200000} --set compute_dtype=bfloat16 ${STATE_SET:-} --run-dir $R --time-limit $TL 2>&1 | tee $OUT/nav_state${SLUG}_$(date +%H%M).txt | grep -v "^\s*$" | tail -12
@@ -187,7 +189,7 @@ if [ "${LBENCH:-0}" = 1 ] && [ $(left) -gt 150 ]; then
   timeout $(( $(left) - 10 )) python3 -m experiments.bench_updates --loop-only --obs slots --seeds 1 8 --dtypes bfloat16 --repeats 2 --out $OUT/bench_loop_pixels.json 2>&1 | tail -8 | tee $OUT/bench_loop_pixels.txt
 fi
 if [ "${PROBE:-0}" = 1 ] && [ $(left) -gt 120 ]; then
-  SLUG=$(echo "${PROBE_SET:-}" | sed 's/--set//g; s/[^A-Za-z0-9]\+/_/g; s/_$//')
+  SLUG=$(slug "${PROBE_SET:-}")
   st "state_probe ${PROBE_SET:-} (limit $(( $(left) - 20 )) s)"
   timeout $(( $(left) - 20 )) python3 -m experiments.state_probe --steps ${PROBE_STEPS:-8192} --fit-steps ${PROBE_FIT:-10000} --fresh --train-envs 3 7 14 ${PROBE_SET:-} --out $OUT/state_probe$SLUG.json 2>&1 | tee $OUT/state_probe$SLUG.txt | grep -E "environments|fit steps" | tail -40
 fi

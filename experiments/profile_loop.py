@@ -37,7 +37,7 @@ import sys
 import jax
 import jax.numpy as jnp
 
-from experiments.common import time_call, write_result
+from experiments.common import cost_counts, time_call, write_result
 from roca_jax import slate
 from roca_jax.cli import add_nondeterministic_argument, parse_overrides, request_gpu_determinism
 from roca_jax.config import make_config, stack_configs
@@ -165,23 +165,17 @@ def call_cost(fn, *args) -> tuple[float, float]:
     all NaN), so there the count is taken from the compiled program: the same operations
     after optimisation, and the bytes after fusion, which are no longer an upper bound but
     what the fused kernels move by XLA's model. ``cost_source`` in the result says which."""
-    flops, nbytes = _cost(jax.jit(fn).lower(*args).cost_analysis())
+    flops, nbytes = cost_counts(jax.jit(fn).lower(*args).cost_analysis())
     if flops != flops:  # NaN: the lowered program carries no count on this backend
-        flops, nbytes = _cost(jax.jit(fn).lower(*args).compile().cost_analysis())
+        flops, nbytes = cost_counts(jax.jit(fn).lower(*args).compile().cost_analysis())
     return flops / 1e9, nbytes / 1e9
 
 
 def cost_source() -> str:
     """Where :func:`call_cost` counts on the default backend: "lowered" (before fusion) on the
     CPU, "compiled" (after it) where the lowered program has no count."""
-    flops, _ = _cost(jax.jit(lambda x: x @ x).lower(jax.numpy.ones((4, 4))).cost_analysis())
+    flops, _ = cost_counts(jax.jit(lambda x: x @ x).lower(jax.numpy.ones((4, 4))).cost_analysis())
     return "lowered" if flops == flops else "compiled"
-
-
-def _cost(cost) -> tuple[float, float]:
-    cost = (cost[0] if isinstance(cost, list) else cost) or {}
-    return (float(cost.get("flops", float("nan"))),
-            float(cost.get("bytes accessed", float("nan"))))
 
 
 def main(argv=None) -> dict:

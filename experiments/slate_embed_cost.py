@@ -8,40 +8,24 @@ For each lookup it compiles :meth:`roca_jax.pretrain.Pretrainer.step` on a batch
 frames and reports XLA's count of the compiled program (GFLOP, GB accessed) and the median
 wall time of ``--calls`` steps on the default device. ``slate.OneHotEmbed`` multiplies the
 tokens' one-hot rows with the table, so its cost grows with the vocabulary: 32 tokens for
-Shapes2D, 4,096 for Object Reaching. The gather variant is swapped in for the measurement
-only (the module's attribute, restored afterwards)."""
+Shapes2D, 4,096 for Object Reaching. ``nn.Embed`` itself is swapped in for the gather
+measurement only (the module's attribute, restored afterwards)."""
 
 from __future__ import annotations
 
 import argparse
 import datetime
-import statistics
 import sys
-import time
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
 import envs
-from experiments.common import write_result
+from experiments.common import cost_counts, time_call, write_result
 from roca_jax import slate
 from roca_jax.cli import parse_overrides
 from roca_jax.pretrain import Pretrainer
-
-
-class GatherEmbed(nn.Module):
-    """``nn.Embed``'s lookup with ``OneHotEmbed``'s fields, so it drops into ``TokenDecoder``."""
-
-    num_embeddings: int
-    features: int
-    embedding_init: object = nn.initializers.normal(1.0)
-
-    @nn.compact
-    def __call__(self, tokens: jax.Array) -> jax.Array:
-        table = self.param("embedding", self.embedding_init,
-                           (self.num_embeddings, self.features))
-        return jnp.take(table, tokens, axis=0)
 
 
 def measure(config, calls: int) -> dict:
@@ -49,17 +33,9 @@ def measure(config, calls: int) -> dict:
     state = trainer.init()
     frames = jnp.zeros((config.batch_size, config.resolution, config.resolution, 3), jnp.uint8)
     step = jax.jit(trainer.step)
-    cost = step.lower(state, frames).compile().cost_analysis()
-    cost = (cost[0] if isinstance(cost, list) else cost) or {}
-    state, _ = jax.block_until_ready(step(state, frames))
-    seconds = []
-    for _ in range(calls):
-        start = time.perf_counter()
-        state, _ = jax.block_until_ready(step(state, frames))
-        seconds.append(time.perf_counter() - start)
-    return {"gflop": float(cost.get("flops", float("nan"))) / 1e9,
-            "gb_accessed": float(cost.get("bytes accessed", float("nan"))) / 1e9,
-            "ms_per_step": 1e3 * statistics.median(seconds)}
+    flops, nbytes = cost_counts(step.lower(state, frames).compile().cost_analysis())
+    seconds = time_call(step, state, frames, repeats=calls)[1]
+    return {"gflop": flops / 1e9, "gb_accessed": nbytes / 1e9, "ms_per_step": 1e3 * seconds}
 
 
 def main(argv=None) -> dict:
@@ -75,7 +51,7 @@ def main(argv=None) -> dict:
     config = slate.make_slate_config(args.task, args.preset, **overrides)
     rows = {"onehot": measure(config, args.calls)}
     original = slate.OneHotEmbed
-    slate.OneHotEmbed = GatherEmbed
+    slate.OneHotEmbed = nn.Embed  # the same fields, parameter name and initialisation
     try:
         rows["gather"] = measure(config, args.calls)
     finally:
