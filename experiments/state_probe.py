@@ -211,10 +211,10 @@ def main(argv=None) -> dict:
     inputs = ["slots"] + (["fresh"] if args.fresh else []) + ["state"]
     for name in inputs:
         label = "object_vectors" if name == "state" else name
+        x = np.asarray(data[name], np.float32)
         for n in train_envs:
             print(f"  {label}, {n} training environments:", flush=True)
-            x_train, x_test = rows_of(np.asarray(data[name], np.float32), n)
-            y_n = rows_of(labels, n)[0]
+            (x_train, x_test), y_n = rows_of(x, n), rows_of(labels, n)[0]
             result["fits"].append({"input": label, "train_envs": n,
                                    "train_frames": int(len(y_n)),
                                    "rows": fit(x_train, y_n, x_test, y_test, args, classes)})
