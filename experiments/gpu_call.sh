@@ -149,9 +149,13 @@ bring_back() {
 # earlier call on the machine (../NAME/DONE) is skipped.
 pixel_run() {
   local N=$1${PIX_SEED:+_s$PIX_SEED} T=$2 S=$3; shift 3
-  [ $(left) -gt 300 ] || { st "no time for $N ($T from pixels${*:+ $*}): it needs more than 300 s left"; return 1; }
-  local R=../$N TL=$(( $(left) - 60 )) SEEDS="--seeds ${PIX_SEEDS:-3} ${PIX_SEED:+--seed $PIX_SEED}"
+  local R=../$N
   [ -f $R/DONE ] && { st "$N finished in an earlier call (its results came back then)"; return 0; }
+  # A fresh run compiles and prefills first; a resumed one is saving steps within a minute,
+  # so the last few evaluations of a run fit in what a short follow-up call leaves.
+  local NEED=300; [ -d $R/checkpoints ] && NEED=150
+  [ $(left) -gt $NEED ] || { st "no time for $N ($T from pixels${*:+ $*}): it needs more than $NEED s left"; return 1; }
+  local TL=$(( $(left) - 60 )) SEEDS="--seeds ${PIX_SEEDS:-3} ${PIX_SEED:+--seed $PIX_SEED}"
   local RES=$(resume_flag $R)
   st "$T from pixels $*, $SEEDS $RES, time-limit $TL"
   timeout $(( $(left) - 15 )) python3 -m roca_jax.train --task $T --preset paper $SEEDS $RES --steps $S --set buffer_size=$S --set compute_dtype=bfloat16 --set replay_dtype=bfloat16 ${PIXEL_SET:-} "$@" --run-dir $R --time-limit $TL --checkpoint-every 10 2>&1 | tee $OUT/${N}_$(date +%H%M).txt | grep -v "^\s*$" | tail -20
