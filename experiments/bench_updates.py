@@ -7,8 +7,11 @@
 One update = world-model, critic (all-actions discrete target), actor and temperature steps
 on a replay batch, plus the Polyak targets: K=6 slots of 64 dims, 16 actions, batch 128,
 hidden 512, three hidden layers (``--slots/--slot-dim/--actions/--batch`` change them).
-FLOPs per update come from XLA's cost analysis of the compiled update; the floor is those
-FLOPs over a measured large-matmul rate in the same dtype, and the table prints the ratio.
+FLOPs per update are its matrix products' and convolutions', counted from the jaxpr
+(``experiments.common.matmul_flops``: the same on every backend); the floor is those FLOPs
+over a measured large-matmul rate in the same dtype, and the table prints the ratio. XLA's
+count of the compiled update is kept beside it (``xla_compiled_tflop_per_update``): on a GPU
+it leaves out the products run by cuBLAS, so it is no floor there.
 The whole loop (``run_chunk``: act, step, store, update, evaluate) is timed on Navigation5x5
 with the paper preset, on ground-truth object vectors (``--obs state``) and/or from pixels
 (``--obs slots``: render, frozen-SLATE encode, act, store, update).
@@ -23,7 +26,7 @@ import sys
 import jax
 import jax.numpy as jnp
 
-from experiments.common import cost_counts, time_call, write_result
+from experiments.common import cost_counts, matmul_flops, time_call, write_result
 from roca_jax.cli import add_nondeterministic_argument, request_gpu_determinism
 from roca_jax.config import make_config, stack_configs
 from roca_jax.losses import Transition, make_models
@@ -73,9 +76,12 @@ def bench_updates(args, dtype_name: str, seeds: int, iters: int):
 
     fn = jax.jit(jax.vmap(many))
     seconds = time_call(fn, ts, buf, keys, cfg, repeats=3)[1] / iters
-    single = jax.jit(lambda ts, buf, key: trainer.update(ts, buf, key, trainer.config)[0])
+    def single(ts, buf, key):
+        return trainer.update(ts, buf, key, trainer.config)[0]
+
     one = jax.tree.map(lambda x: x[0], (ts, buf))
-    return seconds, cost_counts(single.lower(*one, keys[0]).compile().cost_analysis())[0]
+    xla = cost_counts(jax.jit(single).lower(*one, keys[0]).compile().cost_analysis())[0]
+    return seconds, matmul_flops(single, *one, keys[0]), xla
 
 
 def bench_loop(seeds: int, dtype_name: str, obs_mode: str = "state", repeats: int = 3,
@@ -125,10 +131,11 @@ def main(argv=None):
     for dtype_name in ([] if args.loop_only else args.dtypes):
         rate = matmul_rate(jnp.bfloat16 if dtype_name == "bfloat16" else jnp.float32)
         for seeds in args.seeds:
-            seconds, flops = bench_updates(args, dtype_name, seeds, args.iters)
+            seconds, flops, xla_flops = bench_updates(args, dtype_name, seeds, args.iters)
             floor = flops / rate
             row = {"dtype": dtype_name, "seeds": seeds, "ms_per_seed_update": 1e3 * seconds
                    / seeds, "updates_per_s": seeds / seconds, "tflop_per_update": flops / 1e12,
+                   "xla_compiled_tflop_per_update": xla_flops / 1e12,
                    "matmul_tflops": rate / 1e12, "floor_ms": 1e3 * floor,
                    "ratio_to_floor": seconds / seeds / floor}
             rows.append(row)

@@ -57,3 +57,67 @@ def time_call(fn, *args, repeats: int) -> tuple[float, float]:
         jax.block_until_ready(fn(*args))
         times.append(time.perf_counter() - t0)
     return first, statistics.median(times)
+
+
+def matmul_flops(fn, *args, while_trips: int | None = None) -> float:
+    """Floating-point operations of the matrix products and convolutions in one call of
+    ``fn(*args)``, counted from its jaxpr: ``2 x (output elements) x (reduction length)``
+    for each ``dot_general`` and ``conv_general_dilated``, a ``scan`` body times its length,
+    the costlier branch of a ``cond``. Everything else (elementwise work, reductions) is left
+    out. A ``while_loop``'s trip count is not in the jaxpr: its body counts ``while_trips``
+    times (1 is XLA's own convention), and without ``while_trips`` it is refused. The
+    jaxpr is counted as traced: a product whose result nothing uses still counts, where XLA
+    would drop it.
+
+    This is the count to hold a timing against the card's matmul rate. XLA's own counts are
+    not: the GPU backend gives none for a lowered program, and the compiled program's count
+    leaves out the products it hands to cuBLAS and cuDNN as custom calls (session 31: 14
+    GFLOP for the paper-size update, whose products alone are hundreds). The jaxpr is the
+    same on every backend, so the count made on a CPU holds for the GPU's program too."""
+    import jax
+
+    return _jaxpr_matmul_flops(jax.make_jaxpr(fn)(*args).jaxpr, while_trips)
+
+
+def _jaxpr_matmul_flops(jaxpr, while_trips: int | None) -> float:
+    total = 0.0
+    for eqn in jaxpr.eqns:
+        name = eqn.primitive.name
+        if name == "dot_general":
+            (lhs_contract, _), _ = eqn.params["dimension_numbers"]
+            lhs = eqn.invars[0].aval.shape
+            reduction = math.prod(lhs[d] for d in lhs_contract)
+            total += 2.0 * math.prod(eqn.outvars[0].aval.shape) * reduction
+        elif name == "conv_general_dilated":
+            # Each output element sums over the kernel's input features and window: the
+            # kernel's size over its output features (also for grouped convolutions, whose
+            # kernel holds the features of one group, and for the weight gradient's batch-
+            # grouped form).
+            rhs = eqn.invars[1].aval.shape
+            out_features = rhs[eqn.params["dimension_numbers"].rhs_spec[0]]
+            total += 2.0 * math.prod(eqn.outvars[0].aval.shape) * math.prod(rhs) / out_features
+        elif name == "while" and while_trips is None:
+            raise ValueError("matmul_flops cannot count a while_loop: its jaxpr has no trip "
+                             "count (pass while_trips, or write the loop as lax.scan or a "
+                             "fori_loop with static bounds)")
+        elif name == "cond":
+            total += max(_jaxpr_matmul_flops(b.jaxpr, while_trips)
+                         for b in eqn.params["branches"])
+        else:
+            times = {"scan": eqn.params.get("length"), "while": while_trips}.get(name, 1)
+            for sub in _sub_jaxprs(eqn.params):
+                total += times * _jaxpr_matmul_flops(sub, while_trips)
+    return total
+
+
+def _sub_jaxprs(params: dict):
+    """The jaxprs an equation carries in its parameters (a ``pjit``'s, a ``scan``'s body, a
+    custom derivative's function), found by type so that no private JAX helper is needed."""
+    from jax.extend.core import ClosedJaxpr, Jaxpr
+
+    for value in params.values():
+        for v in value if isinstance(value, (tuple, list)) else (value,):
+            if isinstance(v, ClosedJaxpr):
+                yield v.jaxpr
+            elif isinstance(v, Jaxpr):
+                yield v

@@ -19,10 +19,12 @@ one call's dispatch does not count):
 - ``train_step``: act, environment step and the updates, as the loop runs them;
 - ``evaluate``: one evaluation (greedy and sampled episodes, encoded step by step), once.
 
-It prints milliseconds per call, XLA's count of each call's floating-point operations (GFLOP,
-and what that makes per second: how far a piece is from the card's arithmetic limit) and of
-the bytes it reads and writes before fusion (GB, and GB/s: an upper bound on what it asks of
-the memory; XLA:CPU's fused update moves a fifth of it), and the
+It prints milliseconds per call, XLA's count of each call's floating-point operations
+(GFLOP), the matrix products' and convolutions' share counted from the jaxpr (and what that
+makes per second: how far a piece is from the card's matmul rate; on a GPU XLA's count leaves
+the cuBLAS products out, so only this one is comparable across backends), and the bytes it
+reads and writes before fusion (GB, and GB/s: an upper bound on what it asks of the memory;
+XLA:CPU's fused update moves a fifth of it), and the
 share of an evaluation interval (``iters_per_eval`` training steps and one evaluation) each
 takes, and writes them as JSON. With ``--obs state``
 (object vectors) there is no ``encode``.
@@ -37,7 +39,7 @@ import sys
 import jax
 import jax.numpy as jnp
 
-from experiments.common import cost_counts, time_call, write_result
+from experiments.common import cost_counts, matmul_flops, time_call, write_result
 from roca_jax import slate
 from roca_jax.cli import add_nondeterministic_argument, parse_overrides, request_gpu_determinism
 from roca_jax.config import make_config, stack_configs
@@ -72,9 +74,9 @@ def time_chained(f, carry, repeats: int) -> float:
     return statistics.median(times)
 
 
-def profile(trainer, seeds: int, iters: int, repeats: int) -> tuple[dict, dict, dict]:
-    """``(milliseconds, GFLOP, GB accessed)`` per call of each piece (see the module
-    docstring)."""
+def profile(trainer, seeds: int, iters: int, repeats: int) -> tuple[dict, dict, dict, dict]:
+    """``(milliseconds, GFLOP by XLA, GB accessed, GFLOP in products)`` per call of each piece
+    (see the module docstring)."""
     c = trainer.config
     configs = stack_configs([c] * seeds)
     keys = jax.vmap(jax.random.key)(jnp.arange(seeds))
@@ -132,24 +134,36 @@ def profile(trainer, seeds: int, iters: int, repeats: int) -> tuple[dict, dict, 
         pieces["encode_bf16conv"] = (encode_bf16, (slots, frames))
     pieces.update(env_step=(env_step, runner), update=(update, (runner.train, runner.buffer)),
                   train_step=(train_step, runner))
-    out, gflop, gbytes = {}, {}, {}
+    out, gflop, gbytes, mm = {}, {}, {}, {}
     fused = "unfused" if cost_source() == "lowered" else "fused"
     for name, (fn, carry) in pieces.items():
         gflop[name], gbytes[name] = call_cost(jax.vmap(fn), carry, keys, configs)
+        mm[name] = products_gflop(jax.vmap(fn), carry, keys, configs)
         f = scanned(fn, iters)
         seconds = time_chained(lambda x, f=f: f(x, keys, configs), carry, repeats)
         out[name] = 1e3 * seconds / iters
-        print(f"  {name:15s} {out[name]:9.3f} ms per call, {gflop[name]:8.1f} GFLOP "
-              f"({gflop[name] / out[name]:6.2f} TFLOP/s), {gbytes[name]:8.2f} GB {fused} "
-              f"(at most {gbytes[name] / out[name] * 1e3:7.1f} GB/s)", flush=True)
+        print(f"  {name:15s} {out[name]:9.3f} ms per call, {gflop[name]:8.1f} GFLOP by XLA, "
+              f"{mm[name]:8.1f} in products ({mm[name] / out[name]:6.2f} TFLOP/s), "
+              f"{gbytes[name]:8.2f} GB {fused} (at most {gbytes[name] / out[name] * 1e3:7.1f} "
+              "GB/s)", flush=True)
     evaluate = jax.vmap(lambda r, k: trainer.evaluate(trainer.policy_params(r.train), k))
     gflop["evaluate"], gbytes["evaluate"] = call_cost(evaluate, runner, keys)
+    mm["evaluate"] = products_gflop(evaluate, runner, keys)
     evaluate_jit = jax.jit(evaluate)
     seconds = time_call(lambda r: evaluate_jit(r, keys), runner, repeats=repeats)[1]
     out["evaluate"] = 1e3 * seconds
     print(f"  {'evaluate':15s} {out['evaluate']:9.3f} ms per call, {gflop['evaluate']:8.1f} "
-          f"GFLOP and {gbytes['evaluate']:.2f} GB {fused} in a loop step", flush=True)
-    return out, gflop, gbytes
+          f"GFLOP by XLA ({mm['evaluate']:.1f} in products) and {gbytes['evaluate']:.2f} GB "
+          f"{fused} in a loop step", flush=True)
+    return out, gflop, gbytes, mm
+
+
+def products_gflop(fn, *args) -> float:
+    """GFLOP of the matrix products and convolutions of one call, from its jaxpr
+    (:func:`experiments.common.matmul_flops`), the count that holds on every backend: XLA's
+    count of a compiled GPU program leaves out what cuBLAS and cuDNN run. A ``while_loop``'s
+    body counts once, as in XLA's count (:func:`call_cost`)."""
+    return matmul_flops(fn, *args, while_trips=1) / 1e9
 
 
 def call_cost(fn, *args) -> tuple[float, float]:
@@ -206,7 +220,7 @@ def main(argv=None) -> dict:
     print(f"{c.task} ({args.obs}), {args.preset} preset, {args.seeds} seed(s), {c.num_envs} "
           f"envs, batch {c.batch_size}, {c.updates_per_step} update(s) per step, on {kind}, "
           f"jax {jax.__version__}")
-    ms, gflop, gbytes = profile(trainer, args.seeds, args.iters, args.repeats)
+    ms, gflop, gbytes, products = profile(trainer, args.seeds, args.iters, args.repeats)
     interval = c.iters_per_eval * ms["train_step"] + ms["evaluate"]
     shares = {"train_steps": c.iters_per_eval * ms["train_step"] / interval,
               "evaluate": ms["evaluate"] / interval}
@@ -220,6 +234,7 @@ def main(argv=None) -> dict:
                   sys.argv[1:] if argv is None else argv),
               "task": c.task, "obs": args.obs, "preset": args.preset, "seeds": args.seeds,
               "overrides": overrides, "ms_per_call": ms, "gflop_per_call": gflop,
+              "products_gflop_per_call": products,
               "gb_accessed_unfused_per_call": gbytes, "cost_source": cost_source(),
               "iters_per_eval": c.iters_per_eval, "interval_s": interval / 1e3,
               "shares": shares, "env_steps_per_s": steps_per_s}
