@@ -9,7 +9,8 @@
 #   OR=1      Object Reaching SLATE, paper sizes, 20k-step short schedule (carry .whl_mujoco;
 #             resumes on a warm machine)
 #   SBENCH=1  bench_slate: matmul precision default/bfloat16, conv_dtype=bfloat16, four
-#             members by lax.map, and without the determinism flag
+#             members by lax.map, and without the determinism flag (SBENCH_PARTS picks
+#             some of "precision bf16conv map nondet"; "precision" alone takes about 2 min)
 #   PROFILE=1 issue 6, after the pixel runs, in the time they leave: where the pixel loop's
 #             time goes (experiments.profile_loop, Navigation5x5, paper preset, PROFILE_SEEDS
 #             (default 3) seeds, bf16; with and without the determinism flag; PROFILE_ND=0
@@ -118,15 +119,25 @@ short_slate() {
 if [ "${OR:-1}" = 1 ] && [ $(left) -gt 200 ]; then
   short_slate slate_or object_reaching 70 --set num_frames=300000
 fi
+# part NAME: whether SBENCH_PARTS (default all four) names this part of the SLATE benchmarks
+part() { case " ${SBENCH_PARTS:-precision bf16conv map nondet} " in *" $1 "*) return 0;; esac; return 1; }
 if [ "${SBENCH:-1}" = 1 ] && [ $(left) -gt 200 ]; then
-  st "bench_slate precision default/bfloat16 (deterministic)"
-  timeout 130 python3 -m experiments.bench_slate --batch-sizes 32 --calls 5 --precision default bfloat16 --out $OUT/bench_slate_det.json 2>&1 | tail -4
-  st "bench_slate conv_dtype=bfloat16 (deterministic)"
-  timeout 85 python3 -m experiments.bench_slate --batch-sizes 32 --calls 5 --set conv_dtype=bfloat16 --out $OUT/bench_slate_bf16conv.json 2>&1 | tail -3
-  st "bench_slate 4 members one after another (--members-by map)"
-  timeout 100 python3 -m experiments.bench_slate --batch-sizes 32 --calls 3 --seeds 4 --members-by map --out $OUT/bench_slate_map.json 2>&1 | tail -3
-  st "bench_slate nondeterministic"
-  timeout 85 python3 -m experiments.bench_slate --batch-sizes 32 --calls 5 --nondeterministic --out $OUT/bench_slate_nondet.json 2>&1 | tail -3
+  if part precision; then
+    st "bench_slate precision default/bfloat16 (deterministic)"
+    timeout 130 python3 -m experiments.bench_slate --batch-sizes 32 --calls 5 --precision default bfloat16 --out $OUT/bench_slate_det.json 2>&1 | tail -4
+  fi
+  if part bf16conv; then
+    st "bench_slate conv_dtype=bfloat16 (deterministic)"
+    timeout 85 python3 -m experiments.bench_slate --batch-sizes 32 --calls 5 --set conv_dtype=bfloat16 --out $OUT/bench_slate_bf16conv.json 2>&1 | tail -3
+  fi
+  if part map; then
+    st "bench_slate 4 members one after another (--members-by map)"
+    timeout 100 python3 -m experiments.bench_slate --batch-sizes 32 --calls 3 --seeds 4 --members-by map --out $OUT/bench_slate_map.json 2>&1 | tail -3
+  fi
+  if part nondet; then
+    st "bench_slate nondeterministic"
+    timeout 85 python3 -m experiments.bench_slate --batch-sizes 32 --calls 5 --nondeterministic --out $OUT/bench_slate_nondet.json 2>&1 | tail -3
+  fi
 fi
 if [ "${NAVS:-0}" = 1 ]; then
   for v in ${NAVS_VARIANTS:-lr_encoder=3e-4}; do
@@ -139,6 +150,8 @@ fi
 bring_back() {
   mkdir -p $OUT/$2
   for f in metrics.jsonl config.json eval_curve.png; do [ -f $1/$f ] && cp $1/$f $OUT/$2/; done
+  # A finished run's policies (about 9 MB a seed), for roca_jax.evaluate on the CPU.
+  [ -d $1/policy ] && cp -r $1/policy $OUT/$2/
 }
 # pixel_run NAME TASK STEPS [ARGS...]: ROCA (or ARGS' --algo) from pixels, paper preset,
 # PIX_SEEDS (default 3) vmapped seeds, bf16 matmuls and replay, STEPS per seed (buffer as
@@ -211,6 +224,12 @@ if [ "${NAV:-1}" = 1 ] && [ $(left) -gt 150 ]; then
   if [ -n "$newest" ]; then tar -C .. -rf $OUT/slate_nav_paper.tar slate_nav_paper/checkpoints/$newest; fi
   ls -la $OUT/slate_nav_paper.tar
 fi
+# The device tool returns at most 64 MB: the largest policy folders stay behind first.
+while [ $(du -sm $OUT | cut -f1) -gt 58 ]; do
+  P=$(du -sm $OUT/*/policy 2>/dev/null | sort -n | tail -1 | cut -f2)
+  [ -n "$P" ] || break
+  rm -rf $P; st "left ${P#$OUT/} behind: over the 64 MB the call can return"
+done
 st done
 tar -C $OUT -cf - . | split -b 15M - $FINAL_OUT/res.tar.
 ls -la $FINAL_OUT

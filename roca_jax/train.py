@@ -8,7 +8,9 @@ writes the same run folder.
 The run folder (``--run-dir``, default ``runs/<task>-<preset>-<obs>-s<seeds>``) receives
 ``config.json``, ``metrics.jsonl`` (one line per evaluation and seed), TensorBoard event files
 under ``tb/``, orbax checkpoints under ``checkpoints/`` (after every evaluation, or every
-``--checkpoint-every`` N-th, the newest two kept) and ``eval_curve.png``. ``--resume``
+``--checkpoint-every`` N-th, the newest two kept), ``eval_curve.png`` and, once the run has
+finished, ``policy/`` (the members' policies alone, for ``python -m roca_jax.evaluate``).
+``--resume``
 continues a run from its newest checkpoint with the run's saved config and gives the same
 numbers as a run that was never interrupted.
 
@@ -424,6 +426,10 @@ def main(argv=None) -> dict:
               f"--resume --run-dir {run_dir}")
         return {"run_dir": run_dir, "stopped_at": stop}
 
+    # The members' policies alone (about 9 MB a seed at the paper's sizes, against over 1.5
+    # GB for a checkpoint with its replay buffer), for roca_jax.evaluate on any machine.
+    Checkpointer(os.path.join(run_dir, "policy"), keep=1).save(
+        config.num_evals, trainer.policy_params(runner.train))
     baseline = random_baseline(trainer)
     rows = log.rows()
     plot_curve(rows, os.path.join(run_dir, "eval_curve.png"),

@@ -2,6 +2,8 @@
 
 import json
 import os
+import re
+import shutil
 
 import numpy as np
 import pytest
@@ -35,7 +37,8 @@ def full_run(tmp_path_factory):
 def test_a_run_leaves_config_metrics_events_checkpoints_and_curve(full_run):
     path, summary = full_run
     assert sorted(os.listdir(path)) == ["checkpoints", "config.json", "eval_curve.png",
-                                        "metrics.jsonl", "tb"]
+                                        "metrics.jsonl", "policy", "tb"]
+    assert os.listdir(path / "policy") == ["3"]  # saved after the last evaluation
     saved = json.load(open(path / "config.json"))
     assert saved["seeds"] == 2 and saved["config"]["task"] == "Navigation3x3"
     assert saved["host_cpu"] == host_cpu() and saved["host_cpu"]
@@ -126,7 +129,6 @@ def test_bad_arguments_give_a_clear_error(args, message, capsys):
     with pytest.raises(SystemExit) as stop:
         main(["--preset", "quick", *args])
     assert stop.value.code == 2
-    import re
     assert re.search(message, capsys.readouterr().err)
 
 
@@ -166,7 +168,6 @@ def test_a_damaged_run_config_is_named(tmp_path, capsys, text, message):
     with pytest.raises(SystemExit) as stop:
         main(["--resume", "--run-dir", str(tmp_path)])
     assert stop.value.code == 2
-    import re
     assert re.search(message, capsys.readouterr().err)
 
 
@@ -177,3 +178,84 @@ def test_host_cpu_reads_the_first_model_name(tmp_path):
     assert host_cpu(str(info)) == "AMD EPYC 9654 96-Core Processor"
     # Without a readable cpuinfo it falls back to the platform's name, never to nothing.
     assert host_cpu(str(tmp_path / "missing")) != ""
+
+
+def test_evaluate_replays_the_saved_policies_as_the_final_checkpoint_would(full_run, tmp_path,
+                                                                          capsys):
+    from roca_jax import evaluate
+
+    path, _ = full_run
+    out = tmp_path / "eval.json"
+    first = evaluate.main(["--run-dir", str(path), "--episodes", "5", "--seed", "3",
+                           "--out", str(out)])
+    assert json.loads(out.read_text()) == first
+    assert first["source"] == "policy saved after evaluation 3" and first["episodes"] == 5
+    assert [(m["member"], m["seed"]) for m in first["members"]] == [(0, 0), (1, 1)]
+    for m in first["members"]:
+        assert set(m) == {"member", "seed", "eval_return", "eval_success",
+                          "eval_return_sampled", "eval_success_sampled"}
+        # Navigation3x3, two objects: at most +1 for each reaching the goal, at least 100
+        # steps of -0.01 each with a -0.1 bump into a wall; success counts whole episodes.
+        assert -11.0 - 1e-4 <= m["eval_return"] <= 2.0
+        assert m["eval_success"] * 5 == pytest.approx(round(m["eval_success"] * 5))
+    returns = [m["eval_return"] for m in first["members"]]
+    assert first["summary"]["eval_return"]["mean"] == pytest.approx(np.mean(returns))
+    # The saved policies are the final checkpoint's: the same episodes give the same numbers,
+    # and so does the same seed again.
+    from_ckpt = evaluate.main(["--run-dir", str(path), "--episodes", "5", "--seed", "3",
+                               "--checkpoint"])
+    assert from_ckpt["source"] == "checkpoint 3"
+    assert from_ckpt["members"] == first["members"]
+    assert evaluate.main(["--run-dir", str(path), "--episodes", "5", "--seed", "3"])[
+        "members"] == first["members"]
+    assert "seed 1:" in capsys.readouterr().out
+
+
+def test_evaluate_names_what_is_missing(full_run, tmp_path, capsys):
+    from roca_jax import evaluate
+
+    with pytest.raises(SystemExit):
+        evaluate.main(["--run-dir", str(tmp_path)])
+    assert "has no config.json" in capsys.readouterr().err
+    stopped = tmp_path / "stopped"
+    stopped.mkdir()
+    for name in ("config.json",):
+        (stopped / name).write_text((full_run[0] / name).read_text())
+    with pytest.raises(SystemExit):
+        evaluate.main(["--run-dir", str(stopped)])
+    assert "holds no saved policy" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        evaluate.main(["--run-dir", str(stopped), "--checkpoint"])
+    assert "no checkpoint in" in capsys.readouterr().err
+    assert os.listdir(stopped) == ["config.json"]  # looking made no folders
+    with pytest.raises(SystemExit):
+        evaluate.main(["--run-dir", str(full_run[0]), "--episodes", "0"])
+    assert "--episodes=0 must be at least 1" in capsys.readouterr().err
+    # A damaged policy (every file of it overwritten) is named, not a traceback.
+    shutil.copytree(full_run[0] / "policy", stopped / "policy")
+    for root, _, files in os.walk(stopped / "policy"):
+        for name in files:
+            with open(os.path.join(root, name), "wb") as f:
+                f.write(b"not a checkpoint")
+    with pytest.raises(SystemExit):
+        evaluate.main(["--run-dir", str(stopped)])
+    assert re.search(r"checkpoint 3 in .*policy cannot be read .*missing, corrupt",
+                     capsys.readouterr().err)
+
+
+def test_evaluate_reads_frames_with_the_runs_slate_or_the_tasks_committed_one(tmp_path,
+                                                                             capsys):
+    from roca_jax.config import make_config
+    from roca_jax.evaluate import slate_folder
+
+    config = make_config("navigation5x5", "quick", obs_mode="slots")
+    here = tmp_path / "slate"
+    here.mkdir()
+    assert slate_folder({"slate_run_dir": str(here)}, config, None) == str(here)
+    assert slate_folder({"slate_run_dir": str(here)}, config, "given") == "given"
+    # A run folder from another machine records that machine's path: the task's committed
+    # quick encoder is used instead, and the command says so.
+    found = slate_folder({"slate_run_dir": "/elsewhere/slate"}, config, None)
+    assert found.endswith(os.path.join("pretrained", "slate", "Navigation5x5-quick"))
+    assert "'/elsewhere/slate' is not on this machine" in capsys.readouterr().out
+    assert slate_folder({}, make_config("navigation3x3", "quick"), None) is None  # no frames

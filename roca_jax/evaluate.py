@@ -1,0 +1,190 @@
+"""``python -m roca_jax.evaluate``: play a trained run's policy again, as many episodes as asked.
+
+    python -m roca_jax.evaluate --run-dir RUN [--episodes 30] [--unseen-episodes 100]
+        [--seed 0] [--slate-run-dir DIR] [--checkpoint] [--out FILE.json]
+
+A finished run of ``roca_jax.train`` leaves its members' policies in ``RUN/policy/`` (orbax;
+the actor's parameters, with the online encoder's for the ALGOs that train one: about 9 MB a
+seed at the paper's sizes, where the whole training state with its replay buffer is over
+1.5 GB). This command rebuilds the run's trainer from ``RUN/config.json`` (the task, the
+ALGO, the sizes; the frozen SLATE from the folder the run recorded, or the task's committed
+one when that folder is not on this machine, said aloud), restores the policies and plays
+``--episodes`` greedy episodes and as many with sampled actions per member, with the
+training loop's own evaluation (``Trainer.evaluate``), plus ``--unseen-episodes`` with unseen
+distractor colours for Object Reaching (the paper's 100). ``--checkpoint`` takes the
+policies from the newest training checkpoint instead, for a run that was stopped before its
+end. The same run, seed and episode counts give the same numbers on the same device.
+
+It prints each member's greedy and sampled return and success rate and their mean and
+standard deviation over members, and writes them as JSON with ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import sys
+
+import jax
+import numpy as np
+
+from roca_jax.checkpoint import Checkpointer
+from roca_jax.cli import read_run_config, sweep_members
+from roca_jax.config import TrainConfig, stack_configs
+
+#: The evaluation figures reported, in this order, where the task has them.
+FIGURES = ("eval_return", "eval_success", "eval_return_sampled", "eval_success_sampled",
+           "eval_return_unseen", "eval_success_unseen")
+
+
+def parse_args(argv=None):
+    parser = argparse.ArgumentParser(prog="python -m roca_jax.evaluate", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--run-dir", required=True, help="a run folder of roca_jax.train")
+    parser.add_argument("--episodes", type=int, default=None,
+                        help="greedy episodes per member, and as many sampled (default: the "
+                        "run's eval_episodes)")
+    parser.add_argument("--unseen-episodes", type=int, default=None,
+                        help="Object Reaching: greedy episodes with unseen distractor colours "
+                        "(default: the run's unseen_eval_episodes)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the evaluation episodes")
+    parser.add_argument("--slate-run-dir", default=None,
+                        help="the frozen SLATE to read frames with (default: the run's)")
+    parser.add_argument("--checkpoint", action="store_true",
+                        help="the newest training checkpoint's policies, not RUN/policy")
+    parser.add_argument("--out", default=None, help="JSON file for the results")
+    return parser.parse_args(argv)
+
+
+def slate_folder(saved: dict, config: TrainConfig, given: str | None) -> str | None:
+    """The SLATE run folder to encode with: ``given``, else the one the run recorded when it
+    exists here, else the task's committed encoder (said aloud: a run folder copied from
+    another machine records that machine's path)."""
+    if config.obs_mode != "slots":
+        return None
+    if given is not None:
+        return given
+    recorded = saved.get("slate_run_dir")
+    if recorded and os.path.isdir(recorded):
+        return recorded
+    from roca_jax.pretrain import find_checkpoint
+
+    found = find_checkpoint(config.task, config.slate_preset)
+    print(f"the run's SLATE folder {recorded!r} is not on this machine: using {found}, the "
+          f"task's {config.slate_preset} encoder (pass --slate-run-dir to choose another)")
+    return found
+
+
+def load_policies(trainer, run_dir: str, member_configs: list, from_checkpoint: bool):
+    """The members' stacked policy parameters, from ``run_dir/policy`` or, with
+    ``from_checkpoint``, from the newest checkpoint's training state, and the evaluation
+    after which they were saved."""
+    configs = stack_configs(member_configs)
+    keys = jax.vmap(jax.random.key)(np.arange(len(member_configs)))
+    runner = jax.eval_shape(jax.vmap(trainer.init), keys, configs)
+    # A Checkpointer makes its folder: look first, so that reading leaves a run as it was.
+    if from_checkpoint:
+        folder = os.path.abspath(os.path.join(run_dir, "checkpoints"))
+        ckpt = Checkpointer(folder) if os.path.isdir(folder) else None
+        if ckpt is None or ckpt.latest_step() is None:
+            raise FileNotFoundError(f"no checkpoint in {folder}")
+        return trainer.policy_params(ckpt.restore(runner).train), ckpt.latest_step()
+    folder = os.path.join(run_dir, "policy")
+    ckpt = Checkpointer(folder, keep=1) if os.path.isdir(folder) else None
+    if ckpt is None or ckpt.latest_step() is None:
+        raise FileNotFoundError(
+            f"{folder} holds no saved policy: a run writes it when it finishes; for a run "
+            f"stopped before its end, pass --checkpoint to use its newest checkpoint")
+    return ckpt.restore(trainer.policy_params(runner.train)), ckpt.latest_step()
+
+
+def main(argv=None) -> dict:
+    args = parse_args(argv)
+
+    def error(message):
+        print(f"error: {message}", file=sys.stderr)
+        raise SystemExit(2)
+
+    for name in ("episodes", "unseen_episodes"):
+        value = getattr(args, name)
+        if value is not None and value < (1 if name == "episodes" else 0):
+            error(f"--{name.replace('_', '-')}={value} must be at least "
+                  f"{1 if name == 'episodes' else 0}")
+    if not os.path.exists(os.path.join(args.run_dir, "config.json")):
+        error(f"--run-dir {args.run_dir!r} is not a training run: it has no config.json")
+    from roca_jax.slate import SlateEncoder
+    from roca_jax.trainer import make_train, prepare
+
+    try:
+        saved = read_run_config(args.run_dir)
+        config = TrainConfig.from_json(json.dumps(saved["config"]))
+        if config.algo == "ocrl":
+            raise ValueError("this is an ocrl (PPO) run; its policy is not saved in the "
+                             "SAC trainer's form, so roca_jax.evaluate cannot play it")
+        changes = {}
+        if args.episodes is not None:
+            changes["eval_episodes"] = args.episodes
+        if args.unseen_episodes is not None:
+            changes["unseen_eval_episodes"] = args.unseen_episodes
+        config, env, env_params = prepare(config.replace(**changes))
+        slate_dir = slate_folder(saved, config, args.slate_run_dir)
+        encoder = None if slate_dir is None else SlateEncoder.from_run_dir(slate_dir)
+        trainer = make_train(config, encoder=encoder, env=(env, env_params))
+        member_configs, member_seeds, points = sweep_members(
+            trainer.config, saved.get("sweep", {}), int(saved.get("seeds", 1)),
+            int(saved.get("first_seed", 0)))
+        policies, step = load_policies(trainer, args.run_dir, member_configs, args.checkpoint)
+    except (ValueError, FileNotFoundError) as err:
+        error(str(err))
+    members = len(member_configs)
+    keys = jax.random.split(jax.random.key(args.seed), members)
+    metrics = jax.jit(jax.vmap(trainer.evaluate))(policies, keys)
+    metrics = {k: np.asarray(v) for k, v in metrics.items()}
+    source = f"checkpoint {step}" if args.checkpoint else f"policy saved after evaluation {step}"
+    print(f"{config.task}, {config.algo} ({config.obs_mode}), {members} member(s), {source}; "
+          f"{config.eval_episodes} greedy and {config.eval_episodes} sampled episodes each"
+          + (f", {config.unseen_eval_episodes} with unseen colours"
+             if "eval_success_unseen" in metrics else ""))
+    rows = []
+    for m in range(members):
+        row = {"member": m, "seed": member_seeds[m], **points[m],
+               **{k: float(metrics[k][m]) for k in FIGURES if k in metrics}}
+        rows.append(row)
+        label = " ".join(f"{k}={v:g}" for k, v in points[m].items())
+        print(f"  seed {member_seeds[m]}{' ' + label if label else ''}: "
+              + "  ".join(f"{k} {row[k]:+.3f}" for k in FIGURES if k in row))
+    summary = {k: {"mean": float(metrics[k].mean()), "std": float(metrics[k].std())}
+               for k in FIGURES if k in metrics}
+    print("  mean +- std: " + "  ".join(f"{k} {v['mean']:+.3f} +- {v['std']:.3f}"
+                                         for k, v in summary.items()))
+    result = {"run_dir": os.path.abspath(args.run_dir), "task": config.task,
+              "algo": config.algo, "obs_mode": config.obs_mode, "source": source,
+              "episodes": config.eval_episodes,
+              "unseen_episodes": (config.unseen_eval_episodes
+                                  if "eval_success_unseen" in metrics else None),
+              "seed": args.seed, "device": jax.devices()[0].device_kind,
+              "date": datetime.date.today().isoformat(),
+              "command": "python -m roca_jax.evaluate " + " ".join(
+                  sys.argv[1:] if argv is None else argv),
+              "members": rows, "summary": summary}
+    if args.out:
+        with open(args.out, "w") as f:  # strict JSON: a non-finite figure is written as null
+            json.dump(_finite(result), f, indent=2, allow_nan=False)
+        print(f"wrote {args.out}")
+    return result
+
+
+def _finite(x):
+    if isinstance(x, float):
+        return x if np.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_finite(v) for v in x]
+    return x
+
+
+if __name__ == "__main__":
+    main()
