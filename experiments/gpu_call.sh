@@ -38,6 +38,10 @@
 #   ABL_ALGOS issue 7: for each ALGO in the list (default none), the Navigation5x5 run from
 #             pixels as NAVPIX (pixel_run below) with --algo ALGO, ABL_STEPS (default 300k) per
 #             seed, in ../abl_ALGO (with PIX_SEED, ../abl_ALGO_sS)
+#   DETPIX=0  determinism of the pixel loop: the first 2 evaluations of the committed run
+#             DETPIX_REF (default navigation5x5_pixels_paper_h100_1M/seed0, whose config
+#             DETPIX_SET and DETPIX_STEPS repeat) again, compared by experiments.same_numbers
+#             (about 90 s)
 #   LBENCH=0  issue 6's whole-loop benchmark from pixels (bench_updates --loop-only, 1 and 8
 #             seeds)
 #   PROBE=0   issue 6's question whether the slots carry the state: experiments.state_probe
@@ -185,6 +189,16 @@ if [ "${STATE:-0}" = 1 ] && [ $(left) -gt 150 ]; then
   bring_back $R nav_state$SLUG
 fi
 [ "${NAVPIX:-1}" = 1 ] && pixel_run nav_pixels navigation5x5 ${NAVPIX_STEPS:-400000}
+if [ "${DETPIX:-0}" = 1 ] && [ $(left) -gt 150 ]; then
+  # The first two evaluations of a committed one-seed pixel run, again on this machine: the
+  # same config and seed must log the same numbers (a new compilation, maybe a new machine).
+  REF=${DETPIX_REF:-experiments/results/navigation5x5_pixels_paper_h100_1M/seed0}
+  st "determinism of the pixel loop: 2 evaluations of $REF again"
+  rm -rf ../detpix
+  timeout $(( $(left) - 15 )) python3 -m roca_jax.train --task navigation5x5 --preset paper --seeds 1 --seed 0 --steps ${DETPIX_STEPS:-1000000} --set buffer_size=${DETPIX_STEPS:-1000000} --set compute_dtype=bfloat16 --set replay_dtype=bfloat16 ${DETPIX_SET:---set slate_conv_dtype=bfloat16 --set slate_preinit_iterations=1} --run-dir ../detpix --stop-after 2 2>&1 | grep -v "^\s*$" | tail -6 | tee $OUT/detpix.txt
+  python3 -m experiments.same_numbers ../detpix $REF --chunks 2 --out $OUT/detpix_same.json 2>&1 | tee -a $OUT/detpix.txt
+  bring_back ../detpix detpix
+fi
 [ "${ORPIX:-0}" = 1 ] && pixel_run or_pixels object_reaching ${ORPIX_STEPS:-300000}
 for v in ${PIXV_VARIANTS:-}; do
   SETS=""; for fv in ${v//,/ }; do SETS="$SETS --set $fv"; done

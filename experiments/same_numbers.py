@@ -1,0 +1,112 @@
+"""Whether two training runs logged the same numbers: the determinism check between runs.
+
+    python -m experiments.same_numbers RUN_A RUN_B [--chunks N] [--ignore FIELD ...]
+        [--out FILE.json]
+
+It reads both runs' ``metrics.jsonl`` (``roca_jax.train`` run folders, or the folders
+``experiments/results/`` keeps of them) and compares, for every evaluation (``chunk``) up to
+``--chunks`` (default: every one both runs reached) and every seed, each logged number for
+exact equality. It prints how many rows and fields agree and the first differences, writes
+that as JSON with ``--out``, and exits with 1 when anything differs, 0 when everything is the
+same, and 2 when there is nothing to compare. The same config and seed on the same kind of
+card must give the same numbers (the project's determinism rule); two runs made on
+different machines of one kind also test that their compilations chose the same kernels.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+
+
+def read_rows(run_dir: str) -> dict[tuple, dict]:
+    """``(chunk, seed, n) -> row`` of ``run_dir/metrics.jsonl``: ``n`` numbers the rows of one
+    evaluation and seed in the order they were written, which is a sweep's grid points."""
+    path = os.path.join(run_dir, "metrics.jsonl")
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"{run_dir!r} has no metrics.jsonl")
+    rows = {}
+    with open(path) as f:
+        for number, line in enumerate(f, 1):
+            if not line.strip():
+                continue
+            try:
+                row = json.loads(line)
+            except json.JSONDecodeError as err:
+                raise ValueError(f"{path} line {number} is not JSON ({err})") from err
+            n = 0
+            while (row.get("chunk"), row.get("seed"), n) in rows:
+                n += 1
+            rows[(row.get("chunk"), row.get("seed"), n)] = row
+    return rows
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
+        return True
+    return a == b
+
+
+def compare(a: dict, b: dict, chunks: int | None = None, ignore=()) -> dict:
+    """Field-by-field comparison of the rows both runs have (up to evaluation ``chunks``)."""
+    keys = sorted(k for k in a.keys() & b.keys() if chunks is None or k[0] <= chunks)
+    differences, fields = [], 0
+    for key in keys:
+        for name in sorted(a[key].keys() | b[key].keys()):
+            if name in ignore:
+                continue
+            fields += 1
+            x, y = a[key].get(name), b[key].get(name)
+            if not _same(x, y):
+                differences.append({"chunk": key[0], "seed": key[1], "field": name,
+                                    "a": x, "b": y})
+    return {"rows": len(keys), "fields": fields, "different": len(differences),
+            "only_in_a": len([k for k in a if k not in b and (chunks is None or k[0] <= chunks)]),
+            "only_in_b": len([k for k in b if k not in a and (chunks is None or k[0] <= chunks)]),
+            "differences": differences}
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("run_a")
+    parser.add_argument("run_b")
+    parser.add_argument("--chunks", type=int, default=None,
+                        help="compare evaluations 1..N only (default: all both runs have)")
+    parser.add_argument("--ignore", nargs="*", default=[], metavar="FIELD")
+    parser.add_argument("--show", type=int, default=10, help="differences printed")
+    parser.add_argument("--out", default=None)
+    args = parser.parse_args(argv)
+    if args.chunks is not None and args.chunks < 1:
+        parser.error(f"--chunks={args.chunks} must be at least 1")
+    try:
+        result = compare(read_rows(args.run_a), read_rows(args.run_b), args.chunks,
+                         set(args.ignore))
+    except (FileNotFoundError, ValueError) as err:
+        parser.error(str(err))
+    result.update(run_a=args.run_a, run_b=args.run_b, chunks=args.chunks)
+    if result["rows"] == 0:
+        print(f"no evaluation is in both {args.run_a} and {args.run_b}"
+              + (f" up to {args.chunks}" if args.chunks else ""))
+        verdict = 2
+    elif result["different"] == 0:
+        print(f"the same numbers: {result['rows']} rows, {result['fields']} fields")
+        verdict = 0
+    else:
+        print(f"different: {result['different']} of {result['fields']} fields in "
+              f"{result['rows']} rows")
+        for d in result["differences"][:args.show]:
+            print(f"  evaluation {d['chunk']}, seed {d['seed']}, {d['field']}: {d['a']!r} "
+                  f"against {d['b']!r}")
+        verdict = 1
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump({**result, "verdict": ["same", "different", "nothing to compare"][verdict]},
+                      f, indent=2)
+    return verdict
+
+
+if __name__ == "__main__":
+    sys.exit(main())
