@@ -4,14 +4,15 @@
         [--seed 0] [--slate-run-dir DIR] [--checkpoint] [--out FILE.json]
 
 A finished run of ``roca_jax.train`` leaves its members' policies in ``RUN/policy/`` (orbax;
-the actor's parameters, with the online encoder's for the ALGOs that train one: about 9 MB a
-seed at the paper's sizes, where the whole training state with its replay buffer is over
-1.5 GB). This command rebuilds the run's trainer from ``RUN/config.json`` (the task, the
-ALGO, the sizes; the frozen SLATE from the folder the run recorded, or the task's committed
-one when that folder is not on this machine, said aloud), restores the policies and plays
-``--episodes`` greedy episodes and as many with sampled actions per member, with the
-training loop's own evaluation (``Trainer.evaluate``), plus ``--unseen-episodes`` with unseen
-distractor colours for Object Reaching (the paper's 100). ``--checkpoint`` takes the
+the actor's parameters, with the online encoder's for the ALGOs that train one, or OCRL's
+PPO parameters: about 9 MB a seed at the paper's sizes, where the whole training state with
+its replay buffer is over 1.5 GB). This command rebuilds the run's trainer from
+``RUN/config.json`` (the task, the ALGO, the sizes; the frozen SLATE from the folder the run
+recorded, or the task's committed one when that folder is not on this machine, said aloud),
+restores the policies and plays ``--episodes`` greedy episodes and as many with sampled
+actions per member, with the training loop's own evaluation (``Trainer.evaluate``, or the
+OCRL loop's), plus ``--unseen-episodes`` with unseen distractor colours for Object Reaching
+(the paper's 100; not for OCRL, whose loop does not play them). ``--checkpoint`` takes the
 policies from the newest training checkpoint instead, for a run that was stopped before its
 end. The same run, seed and episode counts give the same numbers on the same device.
 
@@ -100,6 +101,33 @@ def load_policies(trainer, run_dir: str, member_configs: list, from_checkpoint: 
     return ckpt.restore(trainer.policy_params(runner.train)), ckpt.latest_step()
 
 
+def ppo_setup(saved: dict, config, env, env_params, slate_dir, run_dir: str,
+              from_checkpoint: bool):
+    """For an ``ocrl`` run: ``(evaluate, stacked PPO parameters, step, seeds, points)``,
+    with the run's own PPO settings and the training loop's greedy and sampled evaluation
+    (no unseen-colour episodes: the OCRL loop does not play them)."""
+    from roca_jax import ocrl_cli, ppo
+
+    ppo_config = ocrl_cli.make_ppo_config(config, saved.get("ppo_config", {}))
+    encode_fn = ocrl_cli.encoder_fn(config, env, env_params, slate_dir)
+    train = ppo.make_ppo_train(env, env_params, ppo_config, encode_fn)
+    init, _ = train.functions()
+    first, count = int(saved.get("first_seed", 0)), int(saved.get("seeds", 1))
+    seeds = [first + s for s in range(count)]
+    runner = jax.eval_shape(jax.vmap(init), jax.vmap(jax.random.key)(np.asarray(seeds)))
+    folder = os.path.join(run_dir, "checkpoints" if from_checkpoint else "policy")
+    ckpt = Checkpointer(folder, keep=2 if from_checkpoint else 1) if os.path.isdir(
+        folder) else None
+    if ckpt is None or ckpt.latest_step() is None:
+        raise FileNotFoundError(
+            f"no checkpoint in {os.path.abspath(folder)}" if from_checkpoint else
+            f"{folder} holds no saved policy: a run writes it when it finishes; for a run "
+            f"stopped before its end, pass --checkpoint to use its newest checkpoint")
+    params = ckpt.restore(runner).params if from_checkpoint else ckpt.restore(runner.params)
+    evaluate = ocrl_cli.make_evaluate(env, env_params, config, train.model, encode_fn)
+    return evaluate, params, ckpt.latest_step(), seeds, [{} for _ in seeds]
+
+
 def main(argv=None) -> dict:
     args = parse_args(argv)
 
@@ -120,9 +148,6 @@ def main(argv=None) -> dict:
     try:
         saved = read_run_config(args.run_dir)
         config = TrainConfig.from_json(json.dumps(saved["config"]))
-        if config.algo == "ocrl":
-            raise ValueError("this is an ocrl (PPO) run; its policy is not saved in the "
-                             "SAC trainer's form, so roca_jax.evaluate cannot play it")
         changes = {}
         if args.episodes is not None:
             changes["eval_episodes"] = args.episodes
@@ -130,17 +155,24 @@ def main(argv=None) -> dict:
             changes["unseen_eval_episodes"] = args.unseen_episodes
         config, env, env_params = prepare(config.replace(**changes))
         slate_dir = slate_folder(saved, config, args.slate_run_dir)
-        encoder = None if slate_dir is None else SlateEncoder.from_run_dir(slate_dir)
-        trainer = make_train(config, encoder=encoder, env=(env, env_params))
-        member_configs, member_seeds, points = sweep_members(
-            trainer.config, saved.get("sweep", {}), int(saved.get("seeds", 1)),
-            int(saved.get("first_seed", 0)))
-        policies, step = load_policies(trainer, args.run_dir, member_configs, args.checkpoint)
+        if config.algo == "ocrl":
+            evaluate, policies, step, member_seeds, points = ppo_setup(
+                saved, config, env, env_params, slate_dir, args.run_dir, args.checkpoint)
+        else:
+            encoder = None if slate_dir is None else SlateEncoder.from_run_dir(slate_dir)
+            trainer = make_train(config, encoder=encoder, env=(env, env_params))
+            config = trainer.config
+            member_configs, member_seeds, points = sweep_members(
+                config, saved.get("sweep", {}), int(saved.get("seeds", 1)),
+                int(saved.get("first_seed", 0)))
+            policies, step = load_policies(trainer, args.run_dir, member_configs,
+                                           args.checkpoint)
+            evaluate = trainer.evaluate
     except (ValueError, FileNotFoundError) as err:
         error(str(err))
-    members = len(member_configs)
+    members = len(member_seeds)
     keys = jax.random.split(jax.random.key(args.seed), members)
-    metrics = jax.jit(jax.vmap(trainer.evaluate))(policies, keys)
+    metrics = jax.jit(jax.vmap(evaluate))(policies, keys)
     metrics = {k: np.asarray(v) for k, v in metrics.items()}
     source = f"checkpoint {step}" if args.checkpoint else f"policy saved after evaluation {step}"
     print(f"{config.task}, {config.algo} ({config.obs_mode}), {members} member(s), {source}; "

@@ -62,37 +62,11 @@ def schedule(config, ppo_config) -> tuple[int, int]:
     return per_eval, ppo_config.num_updates // per_eval
 
 
-def run(args, config, env, env_params, num_seeds, first_seed, slate_dir, error, saved=None,
-        t_start=None):
-    """Train OCRL; returns the summary dict of :func:`roca_jax.train.main`. ``t_start``:
-    when the command started (``--time-limit`` counts from it; default: now)."""
-    from roca_jax.train import default_run_dir, find_or_pretrain_slate, random_policy_return
-
-    t_start = time.perf_counter() if t_start is None else t_start
-    overrides = parse_overrides(args.ppo_set, error)
-    if saved:
-        differ = {k: v for k, v in overrides.items() if saved["ppo_config"].get(k) != v}
-        if differ:
-            error(f"--resume continues the run with its saved PPO config; --ppo-set "
-                  f"{', '.join(f'{k}={v}' for k, v in differ.items())} differs from it "
-                  f"({saved['ppo_config']}). Drop it, or start a new run in another --run-dir")
-        overrides = saved["ppo_config"]
-    ppo_config = make_ppo_config(config, overrides)
-    encoder = None
-    if config.obs_mode == "slots":
-        from roca_jax.slate import SlateEncoder
-
-        if slate_dir is None:
-            slate_dir = find_or_pretrain_slate(config, args.slate_set)
-        encoder = SlateEncoder.from_run_dir(slate_dir)
-        encode_fn = ppo.slate_encoder(encoder)
-    else:
-        encode_fn = ppo.state_encoder(env, env_params)
-    train = ppo.make_ppo_train(env, env_params, ppo_config, encode_fn)
-    init, update = train.functions()
-    model = train.model
+def make_evaluate(env, env_params, config, model, encode_fn):
+    """``evaluate(params, key) -> metrics``: ``eval_episodes`` greedy episodes (the most
+    probable action, or the clipped mean) and as many with sampled actions, encoded frame by
+    frame, for one member's PPO parameters; the figures the training loop logs."""
     space = env.action_space(env_params)
-    per_eval, num_evals = schedule(config, ppo_config)
 
     def episodes(params, key, greedy):
         def observe(k, obs, state, prev):
@@ -109,6 +83,52 @@ def run(args, config, env, env_params, num_seeds, first_seed, slate_dir, error, 
         return run_encoded_episodes(env, env_params, observe, act, key, config.eval_episodes,
                                     int(env_params.max_steps))
 
+    def evaluate(params, key):
+        k_greedy, k_sampled = jax.random.split(key)
+        greedy = episodes(params, k_greedy, True)
+        sampled = episodes(params, k_sampled, False)
+        return dict(eval_return=greedy["return"].mean(), eval_return_std=greedy["return"].std(),
+                    eval_success=greedy["success"].mean(),
+                    eval_return_sampled=sampled["return"].mean(),
+                    eval_success_sampled=sampled["success"].mean())
+
+    return evaluate
+
+
+def encoder_fn(config, env, env_params, slate_dir):
+    """The PPO observation encoder: the frozen SLATE of ``slate_dir`` for ``obs_mode=slots``,
+    else the ground-truth object vectors."""
+    if config.obs_mode == "slots":
+        from roca_jax.slate import SlateEncoder
+
+        return ppo.slate_encoder(SlateEncoder.from_run_dir(slate_dir))
+    return ppo.state_encoder(env, env_params)
+
+
+def run(args, config, env, env_params, num_seeds, first_seed, slate_dir, error, saved=None,
+        t_start=None):
+    """Train OCRL; returns the summary dict of :func:`roca_jax.train.main`. ``t_start``:
+    when the command started (``--time-limit`` counts from it; default: now)."""
+    from roca_jax.train import default_run_dir, find_or_pretrain_slate, random_policy_return
+
+    t_start = time.perf_counter() if t_start is None else t_start
+    overrides = parse_overrides(args.ppo_set, error)
+    if saved:
+        differ = {k: v for k, v in overrides.items() if saved["ppo_config"].get(k) != v}
+        if differ:
+            error(f"--resume continues the run with its saved PPO config; --ppo-set "
+                  f"{', '.join(f'{k}={v}' for k, v in differ.items())} differs from it "
+                  f"({saved['ppo_config']}). Drop it, or start a new run in another --run-dir")
+        overrides = saved["ppo_config"]
+    ppo_config = make_ppo_config(config, overrides)
+    if config.obs_mode == "slots" and slate_dir is None:
+        slate_dir = find_or_pretrain_slate(config, args.slate_set)
+    encode_fn = encoder_fn(config, env, env_params, slate_dir)
+    train = ppo.make_ppo_train(env, env_params, ppo_config, encode_fn)
+    init, update = train.functions()
+    evaluate = make_evaluate(env, env_params, config, train.model, encode_fn)
+    per_eval, num_evals = schedule(config, ppo_config)
+
     def chunk(runner):
         runner, metrics = jax.lax.scan(update, runner, None, per_eval)
         out = {k: jnp.mean(v) for k, v in metrics.items()
@@ -117,13 +137,7 @@ def run(args, config, env, env_params, num_seeds, first_seed, slate_dir, error, 
         out["train_return"] = jnp.sum(metrics["episode_return_sum"]) / jnp.maximum(
             episodes_done, 1)
         out["train_episodes"] = episodes_done
-        k_greedy, k_sampled = jax.random.split(jax.random.fold_in(runner.key, 1))
-        greedy = episodes(runner.params, k_greedy, True)
-        sampled = episodes(runner.params, k_sampled, False)
-        out.update(eval_return=greedy["return"].mean(), eval_return_std=greedy["return"].std(),
-                   eval_success=greedy["success"].mean(),
-                   eval_return_sampled=sampled["return"].mean(),
-                   eval_success_sampled=sampled["success"].mean(),
+        out.update(evaluate(runner.params, jax.random.fold_in(runner.key, 1)),
                    env_steps=runner.env_steps)
         return runner, out
 
@@ -184,6 +198,8 @@ def run(args, config, env, env_params, num_seeds, first_seed, slate_dir, error, 
         print(f"stopped after evaluation {stop} of {num_evals}; continue with --resume "
               f"--run-dir {run_dir}")
         return {"run_dir": run_dir, "stopped_at": stop}
+    # The members' PPO parameters alone, for roca_jax.evaluate (as the SAC trainer's policy/).
+    Checkpointer(os.path.join(run_dir, "policy"), keep=1).save(num_evals, runner.params)
     baseline = random_policy_return(env, env_params)
     rows = log.rows()
     plot_curve(rows, os.path.join(run_dir, "eval_curve.png"),

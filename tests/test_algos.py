@@ -10,6 +10,7 @@ full compiled train step here runs a direct-Q ALGO (acting through its own actor
 
 import json
 import math
+import os
 
 import jax
 import jax.numpy as jnp
@@ -215,6 +216,20 @@ def test_ocrl_from_the_command_line_writes_the_run_folder(tmp_path, capsys):
     assert all(np.isfinite(r["eval_return"]) and np.isfinite(r["value_loss"]) for r in rows)
     saved = json.load(open(run_dir / "config.json"))
     assert saved["config"]["algo"] == "ocrl" and saved["host_cpu"] == host_cpu()
+    # The finished run's PPO parameters replay with roca_jax.evaluate, as its last
+    # checkpoint's do, and the same seed twice gives the same numbers.
+    from roca_jax import evaluate
+
+    assert os.listdir(run_dir / "policy") == ["3"]
+    replay = evaluate.main(["--run-dir", str(run_dir), "--episodes", "3", "--seed", "1"])
+    assert replay["algo"] == "ocrl" and replay["source"] == "policy saved after evaluation 3"
+    (member,) = replay["members"]
+    assert set(member) == {"member", "seed", "eval_return", "eval_success",
+                           "eval_return_sampled", "eval_success_sampled"}
+    assert member["eval_success"] * 3 == pytest.approx(round(member["eval_success"] * 3))
+    again = evaluate.main(["--run-dir", str(run_dir), "--episodes", "3", "--seed", "1",
+                           "--checkpoint"])
+    assert again["source"] == "checkpoint 3" and again["members"] == replay["members"]
 
 
 def test_roca_cswm_has_the_papers_cswm_slot_count():
