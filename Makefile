@@ -15,8 +15,9 @@ ALGO ?= roca
 SEEDS ?= 1
 PRESET ?=
 ARGS ?=
+RUN ?=
 
-.PHONY: venv train pretrain test test-learning bench lint montage clean
+.PHONY: venv train evaluate pretrain test test-learning bench lint montage clean
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -28,9 +29,15 @@ venv: $(STAMP)
 
 # ALGO (default ROCA) on TASK. The run folder (runs/<task>-<preset>-<obs>[-<algo>]-s<seeds>/)
 # gets config.json,
-# metrics.jsonl, TensorBoard events, checkpoints (the final one included) and eval_curve.png.
+# metrics.jsonl, TensorBoard events, checkpoints (the final one included), eval_curve.png
+# and, once finished, policy/ (the policies alone, for `make evaluate`).
 train: $(STAMP)
 	$(PY) -m roca_jax.train --task $(TASK) --algo $(ALGO) $(if $(filter sac_cnn roca_cswm,$(ALGO)),,--obs $(OBS)) --seeds $(SEEDS) $(if $(PRESET),--preset $(PRESET)) $(ARGS)
+
+# Replay a run's saved policies: RUN=runs/<folder> [ARGS="--episodes 100 --out eval.json"].
+evaluate: $(STAMP)
+	@test -n "$(RUN)" || { echo "make evaluate needs RUN=<a run folder of make train>, e.g. RUN=runs/navigation5x5-quick-slots-s1" >&2; exit 2; }
+	$(PY) -m roca_jax.evaluate --run-dir $(RUN) $(ARGS)
 
 # SLATE pre-training for TASK: random-policy frames under data/slate/, the run (and the
 # parameters ROCA finds by task name) under checkpoints/slate/<Task>/.
