@@ -8,9 +8,11 @@ It reads both runs' ``metrics.jsonl`` (``roca_jax.train`` run folders, or the fo
 ``--chunks`` (default: every one both runs reached) and every seed, each logged number for
 exact equality. It prints how many rows and fields agree and the first differences, writes
 that as JSON with ``--out``, and exits with 1 when anything differs, 0 when everything is the
-same, and 2 when there is nothing to compare. The same config and seed on the same kind of
-card must give the same numbers (the project's determinism rule); two runs made on
-different machines of one kind also test that their compilations chose the same kernels.
+same, 2 when there is nothing to compare and 3 when the runs' saved configs (``config.json``:
+the training config, the seeds) differ, which makes equal numbers no requirement. The same
+config and seed on the same kind of card must give the same numbers (the project's
+determinism rule); two runs made on different machines of one kind also test that their
+compilations chose the same kernels.
 """
 
 from __future__ import annotations
@@ -42,6 +44,25 @@ def read_rows(run_dir: str) -> dict[tuple, dict]:
                 n += 1
             rows[(row.get("chunk"), row.get("seed"), n)] = row
     return rows
+
+
+def config_differences(run_a: str, run_b: str) -> dict:
+    """``field -> (a's value, b's value)`` where the two runs' saved training configs differ
+    (``config.json``'s ``config``, seeds and first seed); empty when either has none."""
+    saved = []
+    for run in (run_a, run_b):
+        path = os.path.join(run, "config.json")
+        if not os.path.exists(path):
+            return {}
+        with open(path) as f:
+            try:
+                data = json.load(f)
+            except json.JSONDecodeError as err:
+                raise ValueError(f"{path} is not valid JSON ({err})") from err
+        saved.append({**data.get("config", {}), "seeds": data.get("seeds"),
+                      "first_seed": data.get("first_seed")})
+    a, b = saved
+    return {k: (a.get(k), b.get(k)) for k in sorted(a.keys() | b.keys()) if a.get(k) != b.get(k)}
 
 
 def _same(a, b) -> bool:
@@ -84,10 +105,17 @@ def main(argv=None) -> int:
     try:
         result = compare(read_rows(args.run_a), read_rows(args.run_b), args.chunks,
                          set(args.ignore))
+        configs = config_differences(args.run_a, args.run_b)
     except (FileNotFoundError, ValueError) as err:
         parser.error(str(err))
-    result.update(run_a=args.run_a, run_b=args.run_b, chunks=args.chunks)
-    if result["rows"] == 0:
+    result.update(run_a=args.run_a, run_b=args.run_b, chunks=args.chunks,
+                  config_differences={k: list(v) for k, v in configs.items()})
+    if configs:
+        # Different settings may rightly give different numbers: no determinism verdict.
+        print("the runs' configs differ, so their numbers need not agree: " + ", ".join(
+            f"{k} {a!r} against {b!r}" for k, (a, b) in configs.items()))
+        verdict = 3
+    elif result["rows"] == 0:
         print(f"no evaluation is in both {args.run_a} and {args.run_b}"
               + (f" up to {args.chunks}" if args.chunks else ""))
         verdict = 2
@@ -103,8 +131,8 @@ def main(argv=None) -> int:
         verdict = 1
     if args.out:
         with open(args.out, "w") as f:
-            json.dump({**result, "verdict": ["same", "different", "nothing to compare"][verdict]},
-                      f, indent=2)
+            json.dump({**result, "verdict": ["same", "different", "nothing to compare",
+                                             "configs differ"][verdict]}, f, indent=2)
     return verdict
 
 

@@ -65,3 +65,22 @@ def test_missing_or_damaged_metrics_are_named(tmp_path, capsys):
     with pytest.raises(SystemExit):
         same_numbers.main([a, str(bad)])
     assert "line 2 is not JSON" in capsys.readouterr().err
+
+
+def test_runs_of_different_configs_get_no_determinism_verdict(tmp_path, capsys):
+    a = write(tmp_path / "a", ROWS)
+    b = write(tmp_path / "b", ROWS)
+    for folder, coef in ((a, 0.6), (b, 0.3)):
+        with open(f"{folder}/config.json", "w") as f:
+            json.dump({"config": {"task": "Navigation5x5", "target_entropy_coef": coef},
+                       "seeds": 1, "first_seed": 0}, f)
+    out = tmp_path / "verdict.json"
+    assert same_numbers.main([a, b, "--out", str(out)]) == 3
+    assert "configs differ" in capsys.readouterr().out
+    saved = json.loads(out.read_text())
+    assert saved["verdict"] == "configs differ"
+    assert saved["config_differences"] == {"target_entropy_coef": [0.6, 0.3]}
+    with open(f"{b}/config.json", "w") as f:
+        json.dump({"config": {"task": "Navigation5x5", "target_entropy_coef": 0.6},
+                   "seeds": 1, "first_seed": 0}, f)
+    assert same_numbers.main([a, b]) == 0
