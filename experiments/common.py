@@ -10,26 +10,16 @@ def write_result(result: dict, path: str | None) -> dict:
     """Write ``result`` as indented JSON to ``path`` (when given) and say so. The host's CPU
     model is added as ``host_cpu`` (XLA compiles CPU programs for it, so a CPU timing or
     number holds for that model only)."""
-    from roca_jax.cli import host_cpu
+    from roca_jax.cli import finite_or_none, host_cpu
 
     result = {**result, "host_cpu": result.get("host_cpu", host_cpu())}
     if path:
         with open(path, "w") as f:
             # Strict JSON: a number that could not be had (NaN, infinite) is written as null,
             # which every JSON reader takes, where Python's NaN token is not JSON.
-            json.dump(_finite_or_none(result), f, indent=2, allow_nan=False)
+            json.dump(finite_or_none(result), f, indent=2, allow_nan=False)
         print(f"wrote {path}")
     return result
-
-
-def _finite_or_none(x):
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if isinstance(x, dict):
-        return {k: _finite_or_none(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_finite_or_none(v) for v in x]
-    return x
 
 
 def cost_counts(cost) -> tuple[float, float]:

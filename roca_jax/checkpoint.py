@@ -68,3 +68,23 @@ class Checkpointer:
             if _is_key(x) else r,
             raw, like,
         )
+
+
+#: A finished run's folder of its members' policies alone (``roca_jax.evaluate`` reads it).
+POLICY_DIR = "policy"
+
+
+def save_policy(run_dir: str, step: int, tree) -> None:
+    """Write a finished run's policies (``tree``, stacked over members) to ``run_dir/policy``
+    as checkpoint ``step``: megabytes, where a checkpoint with its replay buffer is gigabytes."""
+    Checkpointer(os.path.join(run_dir, POLICY_DIR), keep=1).save(step, tree)
+
+
+def open_existing(directory: str) -> Checkpointer | None:
+    """The :class:`Checkpointer` of ``directory`` when it holds a checkpoint, else None. It
+    looks before it opens: a Checkpointer creates its folder, and reading should leave a run
+    folder as it was."""
+    if not os.path.isdir(directory):
+        return None
+    ckpt = Checkpointer(directory)
+    return ckpt if ckpt.latest_step() is not None else None

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import json
+import math
 import os
 import platform
 
@@ -54,6 +55,19 @@ def host_cpu(cpuinfo: str = "/proc/cpuinfo") -> str:
     except OSError:
         pass
     return platform.processor() or "unknown"
+
+
+def finite_or_none(x):
+    """``x`` with every non-finite float (NaN, infinite) in its dicts, lists and tuples made
+    None, for strict JSON (``json.dump(..., allow_nan=False)``): Python's NaN token is not JSON,
+    and null is what every reader takes for a number that could not be had."""
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: finite_or_none(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [finite_or_none(v) for v in x]
+    return x
 
 
 def read_run_config(run_dir: str) -> dict:

@@ -31,8 +31,8 @@ import sys
 import jax
 import numpy as np
 
-from roca_jax.checkpoint import Checkpointer
-from roca_jax.cli import read_run_config, sweep_members
+from roca_jax.checkpoint import POLICY_DIR, Checkpointer, open_existing
+from roca_jax.cli import finite_or_none, read_run_config, sweep_members
 from roca_jax.config import TrainConfig, stack_configs
 
 #: The evaluation figures reported, in this order, where the task has them.
@@ -85,20 +85,24 @@ def load_policies(trainer, run_dir: str, member_configs: list, from_checkpoint: 
     configs = stack_configs(member_configs)
     keys = jax.vmap(jax.random.key)(np.arange(len(member_configs)))
     runner = jax.eval_shape(jax.vmap(trainer.init), keys, configs)
-    # A Checkpointer makes its folder: look first, so that reading leaves a run as it was.
+    ckpt = saved_checkpoints(run_dir, from_checkpoint)
     if from_checkpoint:
-        folder = os.path.abspath(os.path.join(run_dir, "checkpoints"))
-        ckpt = Checkpointer(folder) if os.path.isdir(folder) else None
-        if ckpt is None or ckpt.latest_step() is None:
-            raise FileNotFoundError(f"no checkpoint in {folder}")
         return trainer.policy_params(ckpt.restore(runner).train), ckpt.latest_step()
-    folder = os.path.join(run_dir, "policy")
-    ckpt = Checkpointer(folder, keep=1) if os.path.isdir(folder) else None
-    if ckpt is None or ckpt.latest_step() is None:
+    return ckpt.restore(trainer.policy_params(runner.train)), ckpt.latest_step()
+
+
+def saved_checkpoints(run_dir: str, from_checkpoint: bool) -> Checkpointer:
+    """The run's training checkpoints (``from_checkpoint``) or its saved policies, or
+    ``FileNotFoundError`` saying which is missing and what to do instead."""
+    folder = os.path.join(run_dir, "checkpoints" if from_checkpoint else POLICY_DIR)
+    ckpt = open_existing(folder)
+    if ckpt is None and from_checkpoint:
+        raise FileNotFoundError(f"no checkpoint in {os.path.abspath(folder)}")
+    if ckpt is None:
         raise FileNotFoundError(
             f"{folder} holds no saved policy: a run writes it when it finishes; for a run "
             f"stopped before its end, pass --checkpoint to use its newest checkpoint")
-    return ckpt.restore(trainer.policy_params(runner.train)), ckpt.latest_step()
+    return ckpt
 
 
 def ppo_setup(saved: dict, config, env, env_params, slate_dir, run_dir: str,
@@ -115,14 +119,7 @@ def ppo_setup(saved: dict, config, env, env_params, slate_dir, run_dir: str,
     first, count = int(saved.get("first_seed", 0)), int(saved.get("seeds", 1))
     seeds = [first + s for s in range(count)]
     runner = jax.eval_shape(jax.vmap(init), jax.vmap(jax.random.key)(np.asarray(seeds)))
-    folder = os.path.join(run_dir, "checkpoints" if from_checkpoint else "policy")
-    ckpt = Checkpointer(folder, keep=2 if from_checkpoint else 1) if os.path.isdir(
-        folder) else None
-    if ckpt is None or ckpt.latest_step() is None:
-        raise FileNotFoundError(
-            f"no checkpoint in {os.path.abspath(folder)}" if from_checkpoint else
-            f"{folder} holds no saved policy: a run writes it when it finishes; for a run "
-            f"stopped before its end, pass --checkpoint to use its newest checkpoint")
+    ckpt = saved_checkpoints(run_dir, from_checkpoint)
     params = ckpt.restore(runner).params if from_checkpoint else ckpt.restore(runner.params)
     evaluate = ocrl_cli.make_evaluate(env, env_params, config, train.model, encode_fn)
     return evaluate, params, ckpt.latest_step(), seeds, [{} for _ in seeds]
@@ -203,19 +200,9 @@ def main(argv=None) -> dict:
               "members": rows, "summary": summary}
     if args.out:
         with open(args.out, "w") as f:  # strict JSON: a non-finite figure is written as null
-            json.dump(_finite(result), f, indent=2, allow_nan=False)
+            json.dump(finite_or_none(result), f, indent=2, allow_nan=False)
         print(f"wrote {args.out}")
     return result
-
-
-def _finite(x):
-    if isinstance(x, float):
-        return x if np.isfinite(x) else None
-    if isinstance(x, dict):
-        return {k: _finite(v) for k, v in x.items()}
-    if isinstance(x, list):
-        return [_finite(v) for v in x]
-    return x
 
 
 if __name__ == "__main__":

@@ -30,7 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from roca_jax import ppo
-from roca_jax.checkpoint import Checkpointer
+from roca_jax.checkpoint import Checkpointer, save_policy
 from roca_jax.cli import host_cpu, parse_overrides
 from roca_jax.evaluation import run_encoded_episodes
 from roca_jax.run_log import RunLog, plot_curve
@@ -199,7 +199,7 @@ def run(args, config, env, env_params, num_seeds, first_seed, slate_dir, error, 
               f"--run-dir {run_dir}")
         return {"run_dir": run_dir, "stopped_at": stop}
     # The members' PPO parameters alone, for roca_jax.evaluate (as the SAC trainer's policy/).
-    Checkpointer(os.path.join(run_dir, "policy"), keep=1).save(num_evals, runner.params)
+    save_policy(run_dir, num_evals, runner.params)
     baseline = random_policy_return(env, env_params)
     rows = log.rows()
     plot_curve(rows, os.path.join(run_dir, "eval_curve.png"),

@@ -41,7 +41,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs
-from roca_jax.checkpoint import Checkpointer
+from roca_jax.checkpoint import Checkpointer, save_policy
 from roca_jax.cli import (
     add_nondeterministic_argument,
     default_preset,
@@ -428,8 +428,7 @@ def main(argv=None) -> dict:
 
     # The members' policies alone (about 9 MB a seed at the paper's sizes, against over 1.5
     # GB for a checkpoint with its replay buffer), for roca_jax.evaluate on any machine.
-    Checkpointer(os.path.join(run_dir, "policy"), keep=1).save(
-        config.num_evals, trainer.policy_params(runner.train))
+    save_policy(run_dir, config.num_evals, trainer.policy_params(runner.train))
     baseline = random_baseline(trainer)
     rows = log.rows()
     plot_curve(rows, os.path.join(run_dir, "eval_curve.png"),
