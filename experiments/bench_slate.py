@@ -10,7 +10,11 @@ Each measurement times compiled :meth:`roca_jax.pretrain.Pretrainer.train_chunk`
 on start frames of the task's environment, after one warm-up call that compiles. It reports
 steps/s and frames/s (steps x batch, per member), the median of ``--calls`` calls;
 ``--seeds N`` steps N members in one program as a pre-training sweep does, batched
-(``--members-by vmap``) or one after another (``map``). ``--precision`` runs the
+(``--members-by vmap``) or one after another (``map``). Each row also gives the matrix
+products and convolutions of one member's step, counted from the jaxpr
+(``products_gflop_per_step``, :func:`experiments.common.matmul_flops`), and the rate they
+run at (``products_tflop_per_s``, every member's steps counted), to hold against the card's
+matmul peak. ``--precision`` runs the
 same program under ``jax.default_matmul_precision`` (``default``: XLA's choice for float32,
 TF32 on recent NVIDIA cards; ``bfloat16``: one bf16 pass, ``float32``: full precision).
 """
@@ -28,7 +32,7 @@ import jax
 import numpy as np
 
 import envs
-from experiments.common import write_result
+from experiments.common import matmul_flops, write_result
 from roca_jax.cli import (
     add_nondeterministic_argument,
     default_preset,
@@ -69,10 +73,15 @@ def bench(config, frames: np.ndarray, calls: int, seeds: int = 1,
     if not np.all(np.isfinite(np.asarray(metrics["loss"]))):
         raise SystemExit(f"non-finite loss at batch {b}")
     seconds = statistics.median(times)
+    # One member's step (a sweep's members have the same shapes), counted from its jaxpr.
+    single = Pretrainer(config)
+    products = matmul_flops(single.step, single.init(), chunk[0])
     return {"batch_size": b, "seeds": seeds,
             **({"members_by": members_by} if seeds > 1 else {}),
             "steps_per_call": s, "first_call_s": first,
             "steps_per_s": s / seconds, "frames_per_s": s * b / seconds,
+            "products_gflop_per_step": products / 1e9,
+            "products_tflop_per_s": products * seeds * s / seconds / 1e12,
             "final_loss": np.asarray(metrics["loss"])[-1].tolist()}
 
 
@@ -121,7 +130,9 @@ def main(argv=None) -> dict:
                 rows.append(row)
                 print(f"  {precision:>13} seeds {seeds}{f' ({by})' if seeds > 1 else ''} "
                       f"batch {b:>4}: {row['steps_per_s']:8.1f} steps/s "
-                      f"{row['frames_per_s']:10.0f} frames/s (first call "
+                      f"{row['frames_per_s']:10.0f} frames/s, products "
+                      f"{row['products_gflop_per_step']:.1f} GFLOP/step at "
+                      f"{row['products_tflop_per_s']:.2f} TFLOP/s (first call "
                       f"{row['first_call_s']:.1f} s)", flush=True)
     result = {"benchmark": "slate_pretrain", "task": base.task, "preset": args.preset,
               "overrides": overrides, "device": device, "backend": jax.default_backend(),

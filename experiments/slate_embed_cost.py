@@ -5,8 +5,11 @@ gather lookup (``nn.Embed``) it replaced in session 29:
         [--calls 3] [--set FIELD=VALUE ...] [--out FILE.json]
 
 For each lookup it compiles :meth:`roca_jax.pretrain.Pretrainer.step` on a batch of blank
-frames and reports XLA's count of the compiled program (GFLOP, GB accessed) and the median
-wall time of ``--calls`` steps on the default device. ``slate.OneHotEmbed`` multiplies the
+frames and reports the matrix products and convolutions of the step counted from its jaxpr
+(``products_gflop``, :func:`experiments.common.matmul_flops`: the same on every backend),
+XLA's count of the compiled program (GFLOP, GB accessed: on a GPU it leaves out what cuBLAS
+and cuDNN compute, so only the CPU's is whole) and the median wall time of ``--calls`` steps
+on the default device. ``slate.OneHotEmbed`` multiplies the
 tokens' one-hot rows with the table, so its cost grows with the vocabulary: 32 tokens for
 Shapes2D, 4,096 for Object Reaching. ``nn.Embed`` itself is swapped in for the gather
 measurement only (the module's attribute, restored afterwards)."""
@@ -22,7 +25,7 @@ import jax
 import jax.numpy as jnp
 
 import envs
-from experiments.common import cost_counts, time_call, write_result
+from experiments.common import cost_counts, matmul_flops, time_call, write_result
 from roca_jax import slate
 from roca_jax.cli import parse_overrides
 from roca_jax.pretrain import Pretrainer
@@ -34,8 +37,10 @@ def measure(config, calls: int) -> dict:
     frames = jnp.zeros((config.batch_size, config.resolution, config.resolution, 3), jnp.uint8)
     step = jax.jit(trainer.step)
     flops, nbytes = cost_counts(step.lower(state, frames).compile().cost_analysis())
+    products = matmul_flops(trainer.step, state, frames)
     seconds = time_call(step, state, frames, repeats=calls)[1]
-    return {"gflop": flops / 1e9, "gb_accessed": nbytes / 1e9, "ms_per_step": 1e3 * seconds}
+    return {"products_gflop": products / 1e9, "gflop": flops / 1e9,
+            "gb_accessed": nbytes / 1e9, "ms_per_step": 1e3 * seconds}
 
 
 def main(argv=None) -> dict:
@@ -57,7 +62,8 @@ def main(argv=None) -> dict:
     finally:
         slate.OneHotEmbed = original
     for name, row in rows.items():
-        print(f"{name:7s} {row['gflop']:9.2f} GFLOP {row['gb_accessed']:7.2f} GB "
+        print(f"{name:7s} products {row['products_gflop']:9.2f} GFLOP, XLA's count "
+              f"{row['gflop']:9.2f} GFLOP {row['gb_accessed']:7.2f} GB "
               f"{row['ms_per_step']:10.1f} ms per step", flush=True)
     result = {"benchmark": "slate_embed_cost", "device": jax.devices()[0].device_kind,
               "jax": jax.__version__, "date": datetime.date.today().isoformat(),

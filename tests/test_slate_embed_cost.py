@@ -1,4 +1,5 @@
-"""experiments.slate_embed_cost: the one-hot lookup's extra arithmetic, counted by XLA."""
+"""experiments.slate_embed_cost: the one-hot lookup's extra arithmetic, counted by XLA and
+from the jaxpr."""
 
 import json
 
@@ -24,5 +25,8 @@ def test_the_one_hot_lookup_costs_its_matmul_and_the_module_is_restored(tmp_path
     v, d = TINY["vocab_size"], TINY["d_model"]
     extra = 4 * b * (t - 1) * v * d / 1e9
     assert 0.9 * extra <= onehot["gflop"] - gather["gflop"] <= extra
+    # Counted from the jaxpr, the products differ by exactly the one-hot product and its
+    # table gradient: the gather has none, and the rest of the step is the same.
+    assert abs(onehot["products_gflop"] - gather["products_gflop"] - extra) < 1e-12
     assert result["vocab_size"] == TINY["vocab_size"]
     assert slate.OneHotEmbed.__name__ == "OneHotEmbed"
