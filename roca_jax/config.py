@@ -20,9 +20,11 @@ temperature nor, for discrete tasks, more than the target's coefficient):
   reference's value, SAC's usual heuristic), initial alpha 1.0 -- the authors' continuous
   prototype starts there (the SAC library default), so both presets keep it.
 
-The critics' target (``entropy_backup``): SAC's soft backup (the paper's eq. 2) everywhere
-except the ``paper`` preset's discrete tasks, which back up rewards only (``PAPER_DISCRETE``,
-measured on Navigation5x5).
+The critics' target (``entropy_backup``): rewards only for the continuous tasks in both
+presets (``CONTINUOUS``, measured on Object Reaching) and for the ``paper`` preset's discrete
+tasks (``PAPER_DISCRETE``, measured on Navigation5x5); SAC's soft backup (the paper's eq. 2)
+for the ``quick`` preset's discrete tasks, whose lower target entropy and temperature keep
+Navigation3x3 solved with it (``tests/test_learning.py``).
 """
 
 from __future__ import annotations
@@ -432,8 +434,10 @@ TASK_PRESETS: dict[tuple[str, str], dict] = {
 def task_preset(task: str, preset: str) -> dict:
     """What a preset sets for ``task`` beyond :data:`PRESETS`: the slot count and size of
     the task's SLATE of the same preset (``roca_jax.slate.make_slate_config``), the SLATE
-    preset to pre-train, and for continuous actions the entropy target -dim(A) and the
-    initial temperature 1.0 (the authors' continuous prototype; REFERENCE.md section 4)."""
+    preset to pre-train, for continuous actions the entropy target -dim(A), the initial
+    temperature 1.0 (the authors' continuous prototype; REFERENCE.md section 4) and the
+    rewards-only backup (:data:`CONTINUOUS`), and for the ``paper`` preset's discrete tasks
+    :data:`PAPER_DISCRETE`."""
     out: dict = {}
     try:
         sizes = slate.make_slate_config(task, preset)
@@ -443,7 +447,7 @@ def task_preset(task: str, preset: str) -> dict:
         out.update(num_slots=sizes.num_slots, slot_size=sizes.slot_size, slate_preset=preset)
     facts = TASKS.get(task)
     if facts is not None and facts["action_space"] == "continuous":
-        out.update(target_entropy=-float(facts["action_size"]), init_alpha=1.0)
+        out.update(target_entropy=-float(facts["action_size"]), **CONTINUOUS)
     elif facts is not None and preset == "paper":
         out.update(PAPER_DISCRETE)
     return out
@@ -457,10 +461,19 @@ def task_preset(task: str, preset: str) -> dict:
 #: than the goal pays. Backing up rewards only, the same three seeds are solved at 175k-205k
 #: (success 1.00 on each; experiments/results/navigation5x5_state_entropy_backup0_h100_200k,
 #: NOTES "Session 29 on the GPU"). The actor and temperature losses keep the entropy, so
-#: exploration is the paper's. ``--set entropy_backup=1`` restores eq. 2. Object Reaching
-#: keeps eq. 2: its continuous entropy target (-3) gives a log-density bonus of either sign
-#: and no such collapse has been measured there.
+#: exploration is the paper's. ``--set entropy_backup=1`` restores eq. 2.
 PAPER_DISCRETE = dict(entropy_backup=0.0)
+
+#: What both presets set for the continuous tasks (Object Reaching): the initial temperature
+#: of the authors' continuous prototype, and the critics' target backs up rewards only, as
+#: for the paper's discrete tasks. With eq. 2 and alpha starting at 1, the soft value of
+#: living on (about alpha x entropy per step over a 100-step episode: the critic valued the
+#: start at 17 after 25k steps) dwarfs the target's reward of 1, and touching any cube ends
+#: the episode: ROCA:state learned to touch nothing (greedy success 0.00 at every evaluation
+#: from 25k to 125k steps, sampled training return 0.19 -> 0.00). Backing up rewards only,
+#: the same run reached greedy success 0.97 by 100k steps (quick preset on the CPU,
+#: experiments/results/object_reaching_state_entropy_backup_quick_cpu, NOTES "Session 33").
+CONTINUOUS = dict(init_alpha=1.0, entropy_backup=0.0)
 
 
 def make_config(task: str, preset: str = "paper", **overrides) -> TrainConfig:

@@ -23,6 +23,24 @@ def optimal_navigation3x3_return() -> float:
     return float(np.mean(returns))
 
 
+#: XLA:CPU's defaults, as a user's run is compiled (tests/conftest.py trades them for compile
+#: time in the fast tests, whose programs run for moments; these run for minutes).
+FULL_OPTIMISATION = {"xla_backend_optimization_level": 2,
+                     "xla_llvm_disable_expensive_passes": False,
+                     "xla_cpu_use_fusion_emitters": True}
+
+
+def train_both_backups(base) -> dict:
+    """``base`` with SAC's soft backup and with rewards only, seed 0 each, as one vmapped
+    program (a sweep over the vmappable field): the metrics, members first (soft, rewards
+    only)."""
+    trainer = make_train(base)
+    configs = [dataclasses.replace(trainer.config, entropy_backup=b) for b in (1.0, 0.0)]
+    keys = jax.vmap(jax.random.key)(np.zeros(2, np.int32))
+    train = jax.jit(jax.vmap(trainer.train), compiler_options=FULL_OPTIMISATION)
+    return train(keys, stack_configs(configs))[1]
+
+
 @pytest.mark.slow
 def test_quick_preset_solves_navigation3x3_and_stays_solved():
     optimal = optimal_navigation3x3_return()
@@ -33,12 +51,7 @@ def test_quick_preset_solves_navigation3x3_and_stays_solved():
     trainer = make_train(config)
     seeds = 2
     keys = jax.vmap(jax.random.key)(np.arange(seeds))
-    # Compiled as a user's run is, with XLA:CPU's defaults (tests/conftest.py trades them for
-    # compile time in the fast tests, whose programs run for moments; this one runs for
-    # minutes).
-    full = {"xla_backend_optimization_level": 2, "xla_llvm_disable_expensive_passes": False,
-            "xla_cpu_use_fusion_emitters": True}
-    train = jax.jit(jax.vmap(trainer.train), compiler_options=full)
+    train = jax.jit(jax.vmap(trainer.train), compiler_options=FULL_OPTIMISATION)
     _, metrics = train(keys, stack_configs([trainer.config] * seeds))
     curve = np.asarray(metrics["eval_return"]).mean(axis=0)  # mean over seeds, per evaluation
     print("greedy evaluation return per evaluation:", np.round(curve, 3).tolist())
@@ -60,13 +73,7 @@ def test_rewards_only_backup_keeps_navigation3x3_solved_where_the_soft_backup_un
     base = make_config("Navigation3x3", "quick", total_steps=8_000, eval_every=2_000,
                        target_entropy_coef=0.6, init_alpha=0.1)
     assert base.run_steps == 8_504
-    trainer = make_train(base)
-    configs = [dataclasses.replace(trainer.config, entropy_backup=b) for b in (1.0, 0.0)]
-    keys = jax.vmap(jax.random.key)(np.zeros(2, np.int32))
-    full = {"xla_backend_optimization_level": 2, "xla_llvm_disable_expensive_passes": False,
-            "xla_cpu_use_fusion_emitters": True}
-    train = jax.jit(jax.vmap(trainer.train), compiler_options=full)
-    _, metrics = train(keys, stack_configs(configs))
+    metrics = train_both_backups(base)
     soft, rewards_only = np.asarray(metrics["eval_return"])
     print("soft backup:", np.round(soft, 3).tolist(), "rewards only:",
           np.round(rewards_only, 3).tolist())
@@ -76,3 +83,26 @@ def test_rewards_only_backup_keeps_navigation3x3_solved_where_the_soft_backup_un
     # counts the entropy bonus of living on; the rewards-only critic does not.
     q_soft, q_rewards = np.asarray(metrics["eval_q_start"])[:, -1]
     assert q_soft > optimal + 0.2 and q_rewards < optimal + 0.05, (q_soft, q_rewards)
+
+
+@pytest.mark.slow
+def test_object_reaching_from_object_vectors_learns_with_the_rewards_only_backup():
+    """Object Reaching, quick preset, ROCA:state, seed 0, both backups in one vmapped
+    program, 100,504 environment steps each (about 10 minutes on a 2-core CPU). With SAC's
+    soft backup and alpha starting at 1, living on is worth far more than the target's
+    reward of 1 and touching any cube ends the episode, so the policy learns to touch
+    nothing; backing up rewards only (the presets' choice, ``config.CONTINUOUS``) it learns
+    to touch the violet cube (measured over 3 seeds:
+    experiments/results/object_reaching_state_entropy_backup_quick_cpu)."""
+    base = make_config("ObjectReaching", "quick", total_steps=100_000, eval_every=25_000)
+    assert base.run_steps == 100_504 and base.entropy_backup == 0.0
+    metrics = train_both_backups(base)
+    soft, rewards_only = np.asarray(metrics["eval_success"])
+    print("greedy success, soft backup:", np.round(soft, 3).tolist(), "rewards only:",
+          np.round(rewards_only, 3).tolist())
+    # The uniform random policy touches the target in 0.36 of the episodes.
+    assert rewards_only[-1] >= 0.8, rewards_only
+    assert (soft[1:] <= 0.1).all(), soft
+    # The soft critic values the start far above the one reward an episode can pay.
+    q_soft, q_rewards = np.asarray(metrics["eval_q_start"])[:, -1]
+    assert q_soft > 2.0 and q_rewards < 1.1, (q_soft, q_rewards)

@@ -258,7 +258,9 @@ def test_every_paper_task_has_a_paper_and_a_quick_preset(task, paper, quick):
         assert (c.num_slots, c.slot_size, c.slate_preset) == (*sizes, preset)
         if TASKS[c.task]["action_space"] == "continuous":
             assert (c.target_entropy, c.init_alpha) == (-3.0, 1.0)
-            assert c.entropy_backup == 1.0  # SAC's soft backup, the paper's eq. 2
+            # Rewards only in both presets (config.CONTINUOUS); an override restores eq. 2.
+            assert c.entropy_backup == 0.0
+            assert make_config(task, preset, entropy_backup=1.0).entropy_backup == 1.0
         else:
             assert c.init_alpha == (0.005 if preset == "paper" else 0.01)
             # The paper preset's discrete critics back up rewards only (config.PAPER_DISCRETE);
