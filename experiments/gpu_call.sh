@@ -19,8 +19,9 @@
 #             vmapped seeds from PIX_SEED (see pixel_run below), bf16
 #             matmuls and replay, NAVPIX_STEPS (default 400k; buffer as large) per seed, checkpointed every 10 evaluations and at the time limit
 #             (resumes on a warm machine); metrics, config and log come back
-#   STATE=0   issue 6's temperature question, before the pixel runs: ROCA:state on
-#             Navigation5x5, paper preset, STATE_SEEDS (default 3) vmapped seeds from seed
+#   STATE=0   ROCA:state on STATE_TASK (default navigation5x5; e.g. object_reaching, then
+#             carry .whl_mujoco and the folder is ../object_reaching_state<...>), paper preset,
+#             STATE_SEEDS (default 3) vmapped seeds from seed
 #             STATE_SEED (default 0), bf16, STATE_STEPS (default 200k)
 #             per seed, with STATE_SET (e.g. "--set entropy_backup=0"), in
 #             ../nav_state<STATE_SET's words joined by "_", e.g. ../nav_state_entropy_backup_0>,
@@ -183,10 +184,12 @@ pixel_run() {
 if [ "${STATE:-0}" = 1 ] && [ $(left) -gt 150 ]; then
   # One folder per STATE_SET, so that a warm machine never resumes another config's run.
   SLUG=$(slug "${STATE_SET:-}")
-  R=../nav_state$SLUG; TL=$(( $(left) - 40 )); RES=$(resume_flag $R)
-  st "navigation5x5 state ${STATE_SET:-} $RES, time-limit $TL"
-  timeout $(( $(left) - 15 )) python3 -m roca_jax.train --task navigation5x5 --obs state --preset paper --seeds ${STATE_SEEDS:-3} --seed ${STATE_SEED:-0} $RES --steps ${STATE_STEPS:-200000} --set buffer_size=${STATE_STEPS:-200000} --set compute_dtype=bfloat16 ${STATE_SET:-} --run-dir $R --time-limit $TL 2>&1 | tee $OUT/nav_state${SLUG}_$(date +%H%M).txt | grep -v "^\s*$" | tail -12
-  bring_back $R nav_state$SLUG
+  ST=${STATE_TASK:-navigation5x5}
+  SN=$([ "$ST" = navigation5x5 ] && echo nav_state || echo ${ST}_state)$SLUG
+  R=../$SN; TL=$(( $(left) - 40 )); RES=$(resume_flag $R)
+  st "$ST state ${STATE_SET:-} $RES, time-limit $TL"
+  timeout $(( $(left) - 15 )) python3 -m roca_jax.train --task $ST --obs state --preset paper --seeds ${STATE_SEEDS:-3} --seed ${STATE_SEED:-0} $RES --steps ${STATE_STEPS:-200000} --set buffer_size=${STATE_STEPS:-200000} --set compute_dtype=bfloat16 ${STATE_SET:-} --run-dir $R --time-limit $TL 2>&1 | tee $OUT/${SN}_$(date +%H%M).txt | grep -v "^\s*$" | tail -12
+  bring_back $R $SN
 fi
 [ "${NAVPIX:-1}" = 1 ] && pixel_run nav_pixels navigation5x5 ${NAVPIX_STEPS:-400000}
 if [ "${DETPIX:-0}" = 1 ] && [ $(left) -gt 150 ]; then
