@@ -163,3 +163,26 @@ def sweep_members(config, sweep: dict[str, list], num_seeds: int, first_seed: in
     members = [(point, first_seed + s) for point in points for s in range(num_seeds)]
     configs = [config.replace(**point).validate() for point, _ in members]
     return configs, [seed for _, seed in members], [point for point, _ in members]
+
+
+def claim_run_dir(run_dir: str, overwrite: bool, run_files: tuple[str, ...], error) -> None:
+    """Check the folder a fresh run (no ``--resume``) will write into. One that already holds
+    a run (its ``config.json`` or ``checkpoints/``) is refused through ``error``, naming the
+    three ways on: ``--resume``, ``--overwrite``, another ``--run-dir``. Without the refusal
+    the new run's files would mix with the old run's checkpoints, and a later ``--resume``
+    could restore the old run's state under the new config. With ``overwrite`` the names in
+    ``run_files`` (what a run writes) are removed from the folder, and nothing else."""
+    import shutil
+
+    if not any(os.path.exists(os.path.join(run_dir, name))
+               for name in ("config.json", "checkpoints")):
+        return
+    if not overwrite:
+        error(f"{run_dir} already holds a run; pass --resume to continue it, --overwrite to "
+              "start afresh, or --run-dir for another folder")
+    for name in run_files:
+        path = os.path.join(run_dir, name)
+        if os.path.isdir(path):
+            shutil.rmtree(path)
+        elif os.path.exists(path):
+            os.remove(path)

@@ -109,7 +109,12 @@ def run(args, config, env, env_params, num_seeds, first_seed, slate_dir, error, 
         t_start=None):
     """Train OCRL; returns the summary dict of :func:`roca_jax.train.main`. ``t_start``:
     when the command started (``--time-limit`` counts from it; default: now)."""
-    from roca_jax.train import default_run_dir, find_or_pretrain_slate, random_policy_return
+    from roca_jax.train import (
+        default_run_dir,
+        find_or_pretrain_slate,
+        random_policy_return,
+        run_preset_tag,
+    )
 
     t_start = time.perf_counter() if t_start is None else t_start
     overrides = parse_overrides(args.ppo_set, error)
@@ -141,8 +146,7 @@ def run(args, config, env, env_params, num_seeds, first_seed, slate_dir, error, 
                    env_steps=runner.env_steps)
         return runner, out
 
-    preset_tag = args.preset or ("quick" if jax.default_backend() == "cpu" else "paper")
-    run_dir = args.run_dir or default_run_dir(config, preset_tag, num_seeds)
+    run_dir = args.run_dir or default_run_dir(config, run_preset_tag(args), num_seeds)
     os.makedirs(run_dir, exist_ok=True)
     seeds = [first_seed + s for s in range(num_seeds)]
     keys = jax.vmap(jax.random.key)(jnp.asarray(seeds))

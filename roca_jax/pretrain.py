@@ -31,7 +31,6 @@ import dataclasses
 import json
 import math
 import os
-import shutil
 import sys
 import time
 from typing import Any
@@ -45,6 +44,7 @@ import envs
 from roca_jax.checkpoint import Checkpointer
 from roca_jax.cli import (
     add_nondeterministic_argument,
+    claim_run_dir,
     default_preset,
     host_cpu,
     parse_overrides,
@@ -595,15 +595,6 @@ def member_dir(run_dir: str, i: int) -> str:
     return os.path.join(run_dir, "members", f"m{i}")
 
 
-def _clear_run(run_dir: str) -> None:
-    for name in RUN_FILES:  # only what a run writes, nothing else in the folder
-        path = os.path.join(run_dir, name)
-        if os.path.isdir(path):
-            shutil.rmtree(path)
-        elif os.path.exists(path):
-            os.remove(path)
-
-
 #: The config fields a resumed run may change (``--resume --steps N`` or ``--set``): how long
 #: it runs and how often it logs, evaluates and checkpoints. The schedules depend on their own
 #: lengths (warm-up, half-life, temperature steps), not on the total, so a longer run is the
@@ -672,11 +663,7 @@ def main(argv=None) -> dict:
             sweep, num_seeds = parse_sweep(args.sweep, SlateConfig, error), args.seeds
             members_by = args.members_by or "vmap"
             run_dir = args.run_dir or default_run_dir(config.task, preset)
-            if os.path.exists(os.path.join(run_dir, "config.json")):
-                if not args.overwrite:
-                    error(f"{run_dir} already holds a run; pass --resume to continue it, "
-                          "--overwrite to start afresh, or --run-dir for another folder")
-                _clear_run(run_dir)
+            claim_run_dir(run_dir, args.overwrite, RUN_FILES, error)
         configs, seeds, points = sweep_members(config, sweep, num_seeds, config.seed)
         members = tuple(c.replace(seed=s) for c, s in zip(configs, seeds, strict=True))
         if len(members) == 1:

@@ -41,9 +41,10 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs
-from roca_jax.checkpoint import Checkpointer, save_policy
+from roca_jax.checkpoint import POLICY_DIR, Checkpointer, save_policy
 from roca_jax.cli import (
     add_nondeterministic_argument,
+    claim_run_dir,
     default_preset,
     host_cpu,
     parse_overrides,
@@ -128,6 +129,9 @@ def parse_args(argv=None):
     add_nondeterministic_argument(parser)
     parser.add_argument("--resume", action="store_true",
                         help="continue the run in --run-dir from its newest checkpoint")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="start afresh in a run folder that already holds a run (its "
+                        "files are removed; without this such a folder is refused)")
     parser.add_argument("--stop-after", type=int, default=None, metavar="N",
                         help="stop after N evaluations in this invocation (checkpointed; "
                         "continue with --resume), e.g. to split a run across sessions")
@@ -217,7 +221,7 @@ def find_or_pretrain_slate(config: TrainConfig, slate_overrides: list[str] = ())
     ckpts = os.path.join(run_dir, "checkpoints")
     if os.path.isdir(ckpts) and any(name.isdigit() for name in os.listdir(ckpts)):
         argv.append("--resume")
-    elif os.path.exists(os.path.join(run_dir, "config.json")):
+    elif os.path.exists(os.path.join(run_dir, "config.json")) or os.path.isdir(ckpts):
         argv.append("--overwrite")  # an earlier attempt that never reached a checkpoint
     pretrain.main(argv)
     return pretrain.find_checkpoint(config.task, config.slate_preset)
@@ -237,6 +241,16 @@ def _finite_metrics(metrics) -> str | None:
 def _params_finite(train_state):
     leaves = [x for x in jax.tree.leaves(train_state) if jnp.issubdtype(x.dtype, jnp.floating)]
     return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
+
+
+#: What a training run writes into its folder (and ``--overwrite`` removes).
+RUN_FILES = ("config.json", "metrics.jsonl", "tb", "checkpoints", "eval_curve.png",
+             POLICY_DIR)
+
+
+def run_preset_tag(args) -> str:
+    """The preset named on the command line, else the one a run on this backend gets."""
+    return args.preset or ("quick" if jax.default_backend() == "cpu" else "paper")
 
 
 def default_run_dir(config: TrainConfig, preset_tag: str, num_seeds: int) -> str:
@@ -302,6 +316,9 @@ def main(argv=None) -> dict:
             sweep = parse_sweep(args.sweep, TrainConfig, error)
         # Everything checkable is checked before a SLATE is looked for (or pre-trained).
         config, env, env_params = prepare(config)
+        if not args.resume:
+            claim_run_dir(args.run_dir or default_run_dir(config, run_preset_tag(args), num_seeds),
+                          args.overwrite, RUN_FILES, error)
         if config.algo == "ocrl":
             from roca_jax import ocrl_cli
 
@@ -323,8 +340,7 @@ def main(argv=None) -> dict:
     except (ValueError, FileNotFoundError) as err:
         error(str(err))
     config = trainer.config
-    preset_tag = args.preset or ("quick" if jax.default_backend() == "cpu" else "paper")
-    run_dir = args.run_dir or default_run_dir(config, preset_tag, num_seeds)
+    run_dir = args.run_dir or default_run_dir(config, run_preset_tag(args), num_seeds)
     os.makedirs(run_dir, exist_ok=True)
 
     members = len(member_seeds)

@@ -93,6 +93,27 @@ def test_resume_refuses_settings_that_differ_from_the_saved_run(full_run, capsys
     assert "unknown config fields ['gama']" in capsys.readouterr().err
 
 
+def test_a_fresh_run_refuses_a_folder_holding_a_run_and_overwrite_starts_it_afresh(
+        full_run, tmp_path, capsys):
+    path, _ = full_run
+    old = tmp_path / "old"
+    shutil.copytree(path, old)
+    shutil.copytree(old / "checkpoints" / sorted(os.listdir(old / "checkpoints"))[-1],
+                    old / "checkpoints" / "99")  # a checkpoint the new run never writes
+    (old / "notes.txt").write_text("mine")
+    with pytest.raises(SystemExit) as stop:
+        run(tmp_path, "old")  # the same command line without --resume
+    assert stop.value.code == 2
+    assert (f"{old} already holds a run; pass --resume to continue it, --overwrite to start "
+            "afresh, or --run-dir for another folder") in capsys.readouterr().err
+    assert "99" in os.listdir(old / "checkpoints")  # refused before anything was touched
+    run(tmp_path, "old", "--overwrite")
+    # What a run writes is the new run's alone; other files in the folder stay.
+    assert sorted(os.listdir(old / "checkpoints")) == sorted(os.listdir(path / "checkpoints"))
+    assert (old / "notes.txt").read_text() == "mine"
+    assert [x["eval_return"] for x in rows(old)] == [x["eval_return"] for x in rows(path)]
+
+
 def test_non_finite_losses_stop_the_run_naming_the_loss_and_step(tmp_path, capsys):
     with pytest.raises(SystemExit) as stop:
         run(tmp_path, "nan", "--set", "init_alpha=1e38", "--set", "beta_reward=1e38")
