@@ -4,6 +4,7 @@
         [--batch-sizes 32 64 128] [--calls 5] [--precision default bfloat16]
         [--seeds 1 4] [--members-by vmap map]
         [--set field=value] [--out experiments/results/bench_slate_<device>.json]
+    python -m experiments.bench_slate --products-only [--preset paper] [--batch-sizes 32]
 
 Each measurement times compiled :meth:`roca_jax.pretrain.Pretrainer.train_chunk` calls
 (``steps_per_call`` steps in one ``lax.scan`` on accelerators, one call per step on the CPU)
@@ -14,7 +15,9 @@ steps/s and frames/s (steps x batch, per member), the median of ``--calls`` call
 products and convolutions of one member's step, counted from the jaxpr
 (``products_gflop_per_step``, :func:`experiments.common.matmul_flops`), and the rate they
 run at (``products_tflop_per_s``, every member's steps counted), to hold against the card's
-matmul peak. ``--precision`` runs the
+matmul peak. ``--products-only`` times nothing: it prints and writes those products per
+module (:func:`experiments.common.matmul_flops_by_scope`), which any machine counts the same
+in seconds. ``--precision`` runs the
 same program under ``jax.default_matmul_precision`` (``default``: XLA's choice for float32,
 TF32 on recent NVIDIA cards; ``bfloat16``: one bf16 pass, ``float32``: full precision).
 """
@@ -32,7 +35,7 @@ import jax
 import numpy as np
 
 import envs
-from experiments.common import matmul_flops, write_result
+from experiments.common import matmul_flops, matmul_flops_by_scope, write_result
 from roca_jax.cli import (
     add_nondeterministic_argument,
     default_preset,
@@ -85,6 +88,28 @@ def bench(config, frames: np.ndarray, calls: int, seeds: int = 1,
             "final_loss": np.asarray(metrics["loss"])[-1].tolist()}
 
 
+def products_by_module(args, overrides: dict) -> dict:
+    """``--products-only``: one step's products per module for each batch size, no timing."""
+    rows = []
+    for b in args.batch_sizes:
+        config = make_slate_config(args.task, args.preset, **{**overrides, "batch_size": b})
+        trainer = Pretrainer(config)
+        frames = np.zeros((b, config.resolution, config.resolution, 3), np.uint8)
+        scopes = matmul_flops_by_scope(trainer.step, trainer.init(), frames)
+        total = sum(scopes.values())
+        print(f"SLATE {config.task} ({args.preset}), batch {b}: {total / 1e9:.2f} GFLOP of "
+              "matrix products per step")
+        for name, flops in list(scopes.items())[:12]:
+            print(f"  {flops / 1e9:9.2f} GFLOP {100 * flops / total:5.1f}%  {name}")
+        rows.append({"batch_size": b, "products_gflop_per_step": total / 1e9,
+                     "by_module_gflop": {k: v / 1e9 for k, v in scopes.items()}})
+    result = {"benchmark": "slate_pretrain_products", "task": make_slate_config(
+                  args.task, args.preset).task, "preset": args.preset, "overrides": overrides,
+              "jax": jax.__version__, "date": datetime.date.today().isoformat(),
+              "command": " ".join(sys.argv), "rows": rows}
+    return write_result(result, args.out)
+
+
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--task", default="navigation5x5")
@@ -100,6 +125,8 @@ def main(argv=None) -> dict:
     parser.add_argument("--precision", nargs="+", default=["default"],
                         choices=["default", "bfloat16", "tensorfloat32", "float32"])
     parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE")
+    parser.add_argument("--products-only", action="store_true",
+                        help="count one step's matrix products per module and time nothing")
     parser.add_argument("--out", default=None, help="JSON file for the results")
     add_nondeterministic_argument(parser, benchmark=True)
     args = parser.parse_args(argv)
@@ -111,6 +138,8 @@ def main(argv=None) -> dict:
     overrides = parse_overrides(args.set, error)
     args.preset = default_preset(args.preset)
     base = make_slate_config(args.task, args.preset, **overrides)
+    if args.products_only:
+        return products_by_module(args, overrides)
     frames = start_frames(base.task, 1024)
     device = jax.devices()[0].device_kind
     print(f"SLATE {base.task} ({args.preset}) on {device}: {base.num_slots} slots x "

@@ -64,40 +64,69 @@ def matmul_flops(fn, *args, while_trips: int | None = None) -> float:
     leaves out the products it hands to cuBLAS and cuDNN as custom calls (session 31: 14
     GFLOP for the paper-size update, whose products alone are hundreds). The jaxpr is the
     same on every backend, so the count made on a CPU holds for the GPU's program too."""
+    return sum(matmul_flops_by_scope(fn, *args, while_trips=while_trips).values())
+
+
+def matmul_flops_by_scope(fn, *args, while_trips: int | None = None) -> dict[str, float]:
+    """:func:`matmul_flops`, split by where each product was traced: the module path of its
+    name stack (``encoder/cnn/conv_3``, ``decoder/block_0/ffn_in``; flax modules name their
+    scopes), with ``" (backward)"`` appended for the products of a gradient (JAX's
+    ``transpose`` of the forward pass), costliest first. The values sum to
+    :func:`matmul_flops`."""
     import jax
 
-    return _jaxpr_matmul_flops(jax.make_jaxpr(fn)(*args).jaxpr, while_trips)
+    counts: dict[str, float] = {}
+    _count_products(jax.make_jaxpr(fn)(*args).jaxpr, while_trips, 1.0, counts)
+    return dict(sorted(counts.items(), key=lambda kv: -kv[1]))
 
 
-def _jaxpr_matmul_flops(jaxpr, while_trips: int | None) -> float:
-    total = 0.0
+def _scope(eqn) -> str:
+    """``transpose(jvp(Slate))/encoder/cnn/conv_3`` -> ``encoder/cnn/conv_3 (backward)``: the
+    path below the outermost transform-wrapped scope, marked backward under a transpose."""
+    stack = str(eqn.source_info.name_stack)
+    parts = stack.split("/")
+    backward = any(p.startswith("transpose(") for p in parts)
+    path = "/".join(p for p in parts if "(" not in p) or "(top level)"
+    return path + (" (backward)" if backward else "")
+
+
+def _product_flops(eqn) -> float:
+    if eqn.primitive.name == "dot_general":
+        (lhs_contract, _), _ = eqn.params["dimension_numbers"]
+        lhs = eqn.invars[0].aval.shape
+        reduction = math.prod(lhs[d] for d in lhs_contract)
+        return 2.0 * math.prod(eqn.outvars[0].aval.shape) * reduction
+    # Each output element of a convolution sums over the kernel's input features and window:
+    # the kernel's size over its output features (also for grouped convolutions, whose kernel
+    # holds the features of one group, and for the weight gradient's batch-grouped form).
+    rhs = eqn.invars[1].aval.shape
+    out_features = rhs[eqn.params["dimension_numbers"].rhs_spec[0]]
+    return 2.0 * math.prod(eqn.outvars[0].aval.shape) * math.prod(rhs) / out_features
+
+
+def _count_products(jaxpr, while_trips: int | None, times: float,
+                    counts: dict[str, float]) -> None:
     for eqn in jaxpr.eqns:
         name = eqn.primitive.name
-        if name == "dot_general":
-            (lhs_contract, _), _ = eqn.params["dimension_numbers"]
-            lhs = eqn.invars[0].aval.shape
-            reduction = math.prod(lhs[d] for d in lhs_contract)
-            total += 2.0 * math.prod(eqn.outvars[0].aval.shape) * reduction
-        elif name == "conv_general_dilated":
-            # Each output element sums over the kernel's input features and window: the
-            # kernel's size over its output features (also for grouped convolutions, whose
-            # kernel holds the features of one group, and for the weight gradient's batch-
-            # grouped form).
-            rhs = eqn.invars[1].aval.shape
-            out_features = rhs[eqn.params["dimension_numbers"].rhs_spec[0]]
-            total += 2.0 * math.prod(eqn.outvars[0].aval.shape) * math.prod(rhs) / out_features
+        if name in ("dot_general", "conv_general_dilated"):
+            key = _scope(eqn)
+            counts[key] = counts.get(key, 0.0) + times * _product_flops(eqn)
         elif name == "while" and while_trips is None:
             raise ValueError("matmul_flops cannot count a while_loop: its jaxpr has no trip "
                              "count (pass while_trips, or write the loop as lax.scan or a "
                              "fori_loop with static bounds)")
         elif name == "cond":
-            total += max(_jaxpr_matmul_flops(b.jaxpr, while_trips)
-                         for b in eqn.params["branches"])
+            branches = []
+            for b in eqn.params["branches"]:
+                branch: dict[str, float] = {}
+                _count_products(b.jaxpr, while_trips, times, branch)
+                branches.append(branch)
+            for key, value in max(branches, key=lambda c: sum(c.values())).items():
+                counts[key] = counts.get(key, 0.0) + value
         else:
-            times = {"scan": eqn.params.get("length"), "while": while_trips}.get(name, 1)
+            trips = {"scan": eqn.params.get("length"), "while": while_trips}.get(name, 1)
             for sub in _sub_jaxprs(eqn.params):
-                total += times * _jaxpr_matmul_flops(sub, while_trips)
-    return total
+                _count_products(sub, while_trips, times * trips, counts)
 
 
 def _sub_jaxprs(params: dict):
