@@ -76,9 +76,10 @@ def bench(config, frames: np.ndarray, calls: int, seeds: int = 1,
     if not np.all(np.isfinite(np.asarray(metrics["loss"]))):
         raise SystemExit(f"non-finite loss at batch {b}")
     seconds = statistics.median(times)
-    # One member's step (a sweep's members have the same shapes), counted from its jaxpr.
+    # One member's step (a sweep's members have the same shapes), counted from its jaxpr:
+    # shapes suffice, so no second state is allocated.
     single = Pretrainer(config)
-    products = matmul_flops(single.step, single.init(), chunk[0])
+    products = matmul_flops(single.step, jax.eval_shape(single.init), chunk[0])
     return {"batch_size": b, "seeds": seeds,
             **({"members_by": members_by} if seeds > 1 else {}),
             "steps_per_call": s, "first_call_s": first,
@@ -88,14 +89,14 @@ def bench(config, frames: np.ndarray, calls: int, seeds: int = 1,
             "final_loss": np.asarray(metrics["loss"])[-1].tolist()}
 
 
-def products_by_module(args, overrides: dict) -> dict:
+def products_by_module(args, overrides: dict, task: str) -> dict:
     """``--products-only``: one step's products per module for each batch size, no timing."""
     rows = []
     for b in args.batch_sizes:
         config = make_slate_config(args.task, args.preset, **{**overrides, "batch_size": b})
         trainer = Pretrainer(config)
         frames = np.zeros((b, config.resolution, config.resolution, 3), np.uint8)
-        scopes = matmul_flops_by_scope(trainer.step, trainer.init(), frames)
+        scopes = matmul_flops_by_scope(trainer.step, jax.eval_shape(trainer.init), frames)
         total = sum(scopes.values())
         print(f"SLATE {config.task} ({args.preset}), batch {b}: {total / 1e9:.2f} GFLOP of "
               "matrix products per step")
@@ -103,8 +104,8 @@ def products_by_module(args, overrides: dict) -> dict:
             print(f"  {flops / 1e9:9.2f} GFLOP {100 * flops / total:5.1f}%  {name}")
         rows.append({"batch_size": b, "products_gflop_per_step": total / 1e9,
                      "by_module_gflop": {k: v / 1e9 for k, v in scopes.items()}})
-    result = {"benchmark": "slate_pretrain_products", "task": make_slate_config(
-                  args.task, args.preset).task, "preset": args.preset, "overrides": overrides,
+    result = {"benchmark": "slate_pretrain_products", "task": task, "preset": args.preset,
+              "overrides": overrides,
               "jax": jax.__version__, "date": datetime.date.today().isoformat(),
               "command": " ".join(sys.argv), "rows": rows}
     return write_result(result, args.out)
@@ -139,7 +140,7 @@ def main(argv=None) -> dict:
     args.preset = default_preset(args.preset)
     base = make_slate_config(args.task, args.preset, **overrides)
     if args.products_only:
-        return products_by_module(args, overrides)
+        return products_by_module(args, overrides, base.task)
     frames = start_frames(base.task, 1024)
     device = jax.devices()[0].device_kind
     print(f"SLATE {base.task} ({args.preset}) on {device}: {base.num_slots} slots x "

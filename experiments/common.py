@@ -82,7 +82,8 @@ def matmul_flops_by_scope(fn, *args, while_trips: int | None = None) -> dict[str
 
 def _scope(eqn) -> str:
     """``transpose(jvp(Slate))/encoder/cnn/conv_3`` -> ``encoder/cnn/conv_3 (backward)``: the
-    path below the outermost transform-wrapped scope, marked backward under a transpose."""
+    name stack without its transform-wrapped parts (those holding a parenthesis), marked
+    backward when one of them is a ``transpose``."""
     stack = str(eqn.source_info.name_stack)
     parts = stack.split("/")
     backward = any(p.startswith("transpose(") for p in parts)

@@ -105,16 +105,12 @@ def encoder_fn(config, env, env_params, slate_dir):
     return ppo.state_encoder(env, env_params)
 
 
-def run(args, config, env, env_params, num_seeds, first_seed, slate_dir, error, saved=None,
-        t_start=None):
-    """Train OCRL; returns the summary dict of :func:`roca_jax.train.main`. ``t_start``:
-    when the command started (``--time-limit`` counts from it; default: now)."""
-    from roca_jax.train import (
-        default_run_dir,
-        find_or_pretrain_slate,
-        random_policy_return,
-        run_preset_tag,
-    )
+def run(args, config, env, env_params, num_seeds, first_seed, slate_dir, run_dir, error,
+        saved=None, t_start=None):
+    """Train OCRL into ``run_dir`` (checked by :func:`roca_jax.train.main`); returns its
+    summary dict. ``t_start``: when the command started (``--time-limit`` counts from it;
+    default: now)."""
+    from roca_jax.train import find_or_pretrain_slate, random_policy_return
 
     t_start = time.perf_counter() if t_start is None else t_start
     overrides = parse_overrides(args.ppo_set, error)
@@ -146,7 +142,6 @@ def run(args, config, env, env_params, num_seeds, first_seed, slate_dir, error, 
                    env_steps=runner.env_steps)
         return runner, out
 
-    run_dir = args.run_dir or default_run_dir(config, run_preset_tag(args), num_seeds)
     os.makedirs(run_dir, exist_ok=True)
     seeds = [first_seed + s for s in range(num_seeds)]
     keys = jax.vmap(jax.random.key)(jnp.asarray(seeds))

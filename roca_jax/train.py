@@ -316,16 +316,16 @@ def main(argv=None) -> dict:
             sweep = parse_sweep(args.sweep, TrainConfig, error)
         # Everything checkable is checked before a SLATE is looked for (or pre-trained).
         config, env, env_params = prepare(config)
+        run_dir = args.run_dir or default_run_dir(config, run_preset_tag(args), num_seeds)
         if not args.resume:
-            claim_run_dir(args.run_dir or default_run_dir(config, run_preset_tag(args), num_seeds),
-                          args.overwrite, RUN_FILES, error)
+            claim_run_dir(run_dir, args.overwrite, RUN_FILES, error)
         if config.algo == "ocrl":
             from roca_jax import ocrl_cli
 
             if sweep:
                 error("--sweep is not supported with --algo ocrl")
             return ocrl_cli.run(args, config, env, env_params, num_seeds, first_seed,
-                                slate_dir, error,
+                                slate_dir, run_dir, error,
                                 saved if args.resume else None, t_start=t_start)
         member_configs, member_seeds, points = sweep_members(config, sweep, num_seeds,
                                                              first_seed)
@@ -340,7 +340,6 @@ def main(argv=None) -> dict:
     except (ValueError, FileNotFoundError) as err:
         error(str(err))
     config = trainer.config
-    run_dir = args.run_dir or default_run_dir(config, run_preset_tag(args), num_seeds)
     os.makedirs(run_dir, exist_ok=True)
 
     members = len(member_seeds)
