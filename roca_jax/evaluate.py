@@ -112,7 +112,7 @@ def ppo_setup(saved: dict, config, env, env_params, slate_dir, run_dir: str,
     (no unseen-colour episodes: the OCRL loop does not play them)."""
     from roca_jax import ocrl_cli, ppo
 
-    ppo_config = ocrl_cli.make_ppo_config(config, saved.get("ppo_config", {}))
+    ppo_config = ocrl_cli.make_ppo_config(config, ocrl_cli.saved_ppo_fields(saved))
     encode_fn = ocrl_cli.encoder_fn(config, env, env_params, slate_dir)
     train = ppo.make_ppo_train(env, env_params, ppo_config, encode_fn)
     init, _ = train.functions()

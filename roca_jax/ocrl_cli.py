@@ -7,13 +7,15 @@ The PPO loop (``make_ppo_train``'s ``init`` and ``update``) runs in compiled chu
 then a row per seed in ``metrics.jsonl``, an orbax checkpoint (``--resume`` continues from the
 newest) and at the end ``eval_curve.png``, as :mod:`roca_jax.train` writes them.
 
-Sizes from the :class:`roca_jax.config.TrainConfig`: ``num_envs``, ``total_steps``,
-``eval_every`` (iterations between evaluations = ``max(1, eval_every // (num_envs *
-num_steps))``), ``eval_episodes``. The run takes whole evaluation intervals until it has
-covered ``total_steps`` (PPO iterations = that many intervals; rounded up, as the SAC
-trainer rounds, so a run is never shorter than asked). ``--time-limit`` stops it after a
-checkpointed evaluation, as it stops the SAC trainer; the PPO
-hyperparameters are :class:`roca_jax.ppo.PPOConfig`'s (``--ppo-set FIELD=VALUE``). The
+Sizes from the :class:`roca_jax.config.TrainConfig`: ``total_steps``, ``eval_every``
+(iterations between evaluations = ``max(1, eval_every // (num_envs * num_steps))``),
+``eval_episodes``. The rollout is :class:`roca_jax.ppo.PPOConfig`'s ``num_envs`` x
+``num_steps`` (default the authors' 4 x 2,048), not the SAC preset's ``num_envs``: a
+``--set num_envs`` is refused, ``--ppo-set num_envs`` changes it. The run takes whole
+evaluation intervals until it has covered ``total_steps`` (PPO iterations = that many
+intervals; rounded up, as the SAC trainer rounds, so a run is never shorter than asked).
+``--time-limit`` stops it after a checkpointed evaluation, as it stops the SAC trainer; the
+PPO hyperparameters are :class:`roca_jax.ppo.PPOConfig`'s (``--ppo-set FIELD=VALUE``). The
 observations: ``--obs state`` ground-truth object vectors, ``--obs slots`` the frozen SLATE
 (a fresh slot initialisation per frame).
 """
@@ -37,12 +39,13 @@ from roca_jax.run_log import RunLog, plot_curve
 
 
 def make_ppo_config(config, overrides: dict) -> ppo.PPOConfig:
+    """The run's PPO config: :class:`ppo.PPOConfig`'s defaults with ``overrides``, and
+    ``num_updates`` from ``config.total_steps`` (whole evaluation intervals)."""
     fields = {f.name for f in dataclasses.fields(ppo.PPOConfig)}
     unknown = sorted(set(overrides) - fields)
     if unknown:
         raise ValueError(f"unknown PPOConfig fields {unknown}; known: {sorted(fields)}")
-    base = ppo.PPOConfig(num_envs=config.num_envs)
-    base = dataclasses.replace(base, **overrides)
+    base = dataclasses.replace(ppo.PPOConfig(), **overrides)
     per_update = base.num_envs * base.num_steps
     if config.total_steps < per_update:
         raise ValueError(f"total_steps={config.total_steps} is less than one PPO rollout "
@@ -54,6 +57,17 @@ def make_ppo_config(config, overrides: dict) -> ppo.PPOConfig:
 
 def _updates_per_eval(config, ppo_config) -> int:
     return max(1, config.eval_every // (ppo_config.num_envs * ppo_config.num_steps))
+
+
+def saved_ppo_fields(saved: dict) -> dict:
+    """The PPO fields a saved run was built with: every resolved field but the derived
+    ``num_updates`` (so that a later change of :class:`ppo.PPOConfig`'s defaults does not
+    change a run being resumed or replayed); runs saved before the resolved fields were
+    written give their overrides."""
+    resolved = saved.get("ppo_config_resolved")
+    if resolved is None:
+        return dict(saved.get("ppo_config", {}))
+    return {k: v for k, v in resolved.items() if k != "num_updates"}
 
 
 def schedule(config, ppo_config) -> tuple[int, int]:
@@ -114,14 +128,19 @@ def run(args, config, env, env_params, num_seeds, first_seed, slate_dir, run_dir
 
     t_start = time.perf_counter() if t_start is None else t_start
     overrides = parse_overrides(args.ppo_set, error)
+    if not saved and "num_envs" in parse_overrides(args.set, error):
+        error("--algo ocrl takes its rollout from the PPO config: use --ppo-set num_envs=N "
+              f"(default {ppo.PPOConfig().num_envs}), not --set num_envs")
     if saved:
         differ = {k: v for k, v in overrides.items() if saved["ppo_config"].get(k) != v}
         if differ:
             error(f"--resume continues the run with its saved PPO config; --ppo-set "
                   f"{', '.join(f'{k}={v}' for k, v in differ.items())} differs from it "
                   f"({saved['ppo_config']}). Drop it, or start a new run in another --run-dir")
-        overrides = saved["ppo_config"]
-    ppo_config = make_ppo_config(config, overrides)
+        fields, overrides = saved_ppo_fields(saved), saved["ppo_config"]
+    else:
+        fields = overrides
+    ppo_config = make_ppo_config(config, fields)
     if config.obs_mode == "slots" and slate_dir is None:
         slate_dir = find_or_pretrain_slate(config, args.slate_set)
     encode_fn = encoder_fn(config, env, env_params, slate_dir)

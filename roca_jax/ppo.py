@@ -54,8 +54,12 @@ EncodeFn = Callable[[jax.Array, Any, jax.Array], jax.Array]
 class PPOConfig:
     """Static fields fix shapes and loop lengths; the others are pytree leaves (vmappable)."""
 
-    num_envs: int = static(16)
-    num_steps: int = static(128)
+    #: The rollout of the authors' OCRL runs (Stable-Baselines3 PPO, 4 envs x 2,048 steps).
+    #: With 8 x 128, OCRL on Object Reaching from object vectors updated far outside the
+    #: clip range (approx KL 0.1-0.3) and never learned; with 4 x 2,048 it reached greedy
+    #: success 0.93 (experiments/results/NOTES.md, "Session 33").
+    num_envs: int = static(4)
+    num_steps: int = static(2048)
     num_updates: int = static(100)
     update_epochs: int = static(10)
     minibatch_size: int = static(32)

@@ -196,13 +196,22 @@ def test_ocrl_from_the_command_line_writes_the_run_folder(tmp_path, capsys):
     --ppo-set is refused, with the same arguments it finishes the run."""
     run_dir = tmp_path / "ocrl"
     args = ["--task", "navigation3x3", "--algo", "ocrl", "--obs", "state", "--preset",
-            "quick", "--steps", "40", "--run-dir", str(run_dir), "--set", "num_envs=2",
+            "quick", "--steps", "40", "--run-dir", str(run_dir),
             "--set", "eval_every=16", "--set", "eval_episodes=2",
-            "--ppo-set", "num_steps=8", "--ppo-set", "minibatch_size=8",
+            "--ppo-set", "num_envs=2", "--ppo-set", "num_steps=8", "--ppo-set", "minibatch_size=8",
             "--ppo-set", "update_epochs=1", "--ppo-set", "d_model=8",
             "--ppo-set", "num_heads=2", "--ppo-set", "ffn_dim=8",
             "--ppo-set", "head_hidden=8"]
+    # The rollout is the PPO config's: the SAC preset's --set num_envs would be ignored.
+    with pytest.raises(SystemExit) as stop:
+        main([*args, "--set", "num_envs=2"])
+    assert stop.value.code == 2
+    assert "use --ppo-set num_envs=N (default 4), not --set num_envs" in (
+        capsys.readouterr().err)
     assert main([*args, "--time-limit", "1e-6"])["stopped_at"] == 1
+    saved = json.load(open(run_dir / "config.json"))
+    assert {k: saved["ppo_config_resolved"][k] for k in ("num_envs", "num_steps")} == {
+        "num_envs": 2, "num_steps": 8}
     with pytest.raises(SystemExit) as stop:
         main([*args, "--resume", "--ppo-set", "update_epochs=2"])
     assert stop.value.code == 2
@@ -230,6 +239,28 @@ def test_ocrl_from_the_command_line_writes_the_run_folder(tmp_path, capsys):
     again = evaluate.main(["--run-dir", str(run_dir), "--episodes", "3", "--seed", "1",
                            "--checkpoint"])
     assert again["source"] == "checkpoint 3" and again["members"] == replay["members"]
+
+
+def test_ocrl_rollout_defaults_and_saved_runs_keep_theirs():
+    """A fresh run takes the authors' 4 x 2,048 rollout; a saved run is rebuilt from the
+    fields it resolved, whatever the defaults are now (num_updates comes from its config);
+    a run saved with its overrides alone falls back to them over today's defaults."""
+    from roca_jax import ocrl_cli
+
+    config = make_config("navigation3x3", "quick", algo="ocrl", obs_mode="state",
+                         total_steps=20_000, eval_every=10_000)
+    fresh = ocrl_cli.make_ppo_config(config, {})
+    assert (fresh.num_envs, fresh.num_steps, fresh.num_updates) == (4, 2048, 3)
+    saved = {"ppo_config": {"update_epochs": 2},
+             "ppo_config_resolved": {**{f: getattr(fresh, f) for f in (
+                 "update_epochs", "minibatch_size", "ent_coef")}, "num_envs": 8,
+                 "num_steps": 128, "num_updates": 99}}
+    old = ocrl_cli.make_ppo_config(config, ocrl_cli.saved_ppo_fields(saved))
+    # 9 iterations of 8 x 128 between evaluations (9,216 steps), three to cover 20k steps.
+    assert (old.num_envs, old.num_steps, old.num_updates) == (8, 128, 27)
+    legacy = ocrl_cli.make_ppo_config(config, ocrl_cli.saved_ppo_fields(
+        {"ppo_config": {"num_steps": 1024}}))
+    assert (legacy.num_envs, legacy.num_steps, legacy.update_epochs) == (4, 1024, 10)
 
 
 def test_roca_cswm_has_the_papers_cswm_slot_count():
