@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 
 
 def write_result(result: dict, path: str | None) -> dict:
@@ -141,3 +142,68 @@ def _sub_jaxprs(params: dict):
                 yield v.jaxpr
             elif isinstance(v, Jaxpr):
                 yield v
+
+
+#: Instructions of a compiled program that launch no kernel of their own: structure, and
+#: operations on buffers' names rather than their contents.
+_NO_KERNEL = {"parameter", "constant", "get-tuple-element", "tuple", "bitcast", "while",
+              "conditional", "call", "after-all", "partition-id", "replica-id",
+              "opt-barrier", "add-dependency"}
+_HEADER = re.compile(r"^(ENTRY )?%?([\w.\-]+) .*\{\s*$")
+_OPCODE = re.compile(r"=\s.*?([a-z][a-z0-9\-]*)\(")
+_CONTROL = re.compile(r"\b(?:body|condition|true_computation|false_computation)=%?([\w.\-]+)")
+_BRANCHES = re.compile(r"branch_computations=\{([^}]*)\}")
+
+
+def kernel_ops(hlo_text: str) -> dict[str, int]:
+    """Instructions of a compiled XLA program (``compiled.as_text()``) that run as kernels,
+    by opcode: those of the entry computation and of the computations it reaches through
+    control flow (a ``while``'s body and condition, a ``conditional``'s branches, a ``call``),
+    each counted once however often a loop runs it, except structural ones
+    (:data:`_NO_KERNEL`). What a ``fusion`` or a reduction calls is the kernel's inside and is
+    not counted. On a GPU each counted instruction is about one kernel launch (a ``fusion``, a
+    cuBLAS or cuDNN ``custom-call``, a ``copy``), so ``total`` against a call's time says
+    how long the kernels are on average."""
+    computations: dict[str, list[str]] = {}
+    entry, current = None, None
+    for line in hlo_text.splitlines():
+        if current is None:
+            m = _HEADER.match(line)
+            if m and not line.startswith(("HloModule", " ")):
+                current = m.group(2)
+                computations[current] = []
+                if m.group(1):
+                    entry = current
+        elif line.startswith("}"):
+            current = None
+        else:
+            computations[current].append(line)
+    if entry is None:
+        raise ValueError("no ENTRY computation in the HLO text")
+    counts: dict[str, int] = {}
+    seen, todo = set(), [entry]
+    while todo:
+        name = todo.pop()
+        if name in seen or name not in computations:
+            continue
+        seen.add(name)
+        for line in computations[name]:
+            m = _OPCODE.search(line)
+            if not m:
+                continue
+            op = m.group(1)
+            todo += _CONTROL.findall(line)
+            for group in _BRANCHES.findall(line):
+                todo += [b.strip().lstrip("%") for b in group.split(",") if b.strip()]
+            if op == "call":
+                todo += re.findall(r"to_apply=%?([\w.\-]+)", line)
+            if op not in _NO_KERNEL:
+                counts[op] = counts.get(op, 0) + 1
+    return dict(sorted(counts.items(), key=lambda kv: -kv[1])) | {"total": sum(counts.values())}
+
+
+def compiled_kernel_ops(fn, *args) -> dict[str, int]:
+    """:func:`kernel_ops` of ``jax.jit(fn)`` compiled for ``args`` on the default backend."""
+    import jax
+
+    return kernel_ops(jax.jit(fn).lower(*args).compile().as_text())

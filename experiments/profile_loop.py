@@ -26,7 +26,10 @@ the cuBLAS products out, so only this one is comparable across backends), and th
 reads and writes before fusion (GB, and GB/s: an upper bound on what it asks of the memory;
 XLA:CPU's fused update moves a fifth of it), and the
 share of an evaluation interval (``iters_per_eval`` training steps and one evaluation) each
-takes, and writes them as JSON. With ``--obs state``
+takes, and writes them as JSON. For ``update`` and ``train_step`` it also counts the
+kernels of the compiled program (:func:`experiments.common.kernel_ops`: a loop's body once)
+and the average time per kernel, which says whether launches and the gaps between them, more
+than FLOPs or bytes, bound a piece. With ``--obs state``
 (object vectors) there is no ``encode``.
 """
 
@@ -39,7 +42,13 @@ import sys
 import jax
 import jax.numpy as jnp
 
-from experiments.common import cost_counts, matmul_flops, time_call, write_result
+from experiments.common import (
+    compiled_kernel_ops,
+    cost_counts,
+    matmul_flops,
+    time_call,
+    write_result,
+)
 from roca_jax import slate
 from roca_jax.cli import add_nondeterministic_argument, parse_overrides, request_gpu_determinism
 from roca_jax.config import make_config, stack_configs
@@ -74,9 +83,15 @@ def time_chained(f, carry, repeats: int) -> float:
     return statistics.median(times)
 
 
-def profile(trainer, seeds: int, iters: int, repeats: int) -> tuple[dict, dict, dict, dict]:
-    """``(milliseconds, GFLOP by XLA, GB accessed, GFLOP in products)`` per call of each piece
-    (see the module docstring)."""
+#: The pieces whose compiled programs' kernels are counted (a compilation each).
+KERNEL_PIECES = ("update", "train_step")
+
+
+def profile(trainer, seeds: int, iters: int,
+            repeats: int) -> tuple[dict, dict, dict, dict, dict]:
+    """``(milliseconds, GFLOP by XLA, GB accessed, GFLOP in products, kernels)`` per call of
+    each piece (see the module docstring); kernels (:func:`experiments.common.kernel_ops`)
+    for :data:`KERNEL_PIECES` only."""
     c = trainer.config
     configs = stack_configs([c] * seeds)
     keys = jax.vmap(jax.random.key)(jnp.arange(seeds))
@@ -134,7 +149,7 @@ def profile(trainer, seeds: int, iters: int, repeats: int) -> tuple[dict, dict, 
         pieces["encode_bf16conv"] = (encode_bf16, (slots, frames))
     pieces.update(env_step=(env_step, runner), update=(update, (runner.train, runner.buffer)),
                   train_step=(train_step, runner))
-    out, gflop, gbytes, mm = {}, {}, {}, {}
+    out, gflop, gbytes, mm, kernels = {}, {}, {}, {}, {}
     fused = "unfused" if cost_source() == "lowered" else "fused"
     for name, (fn, carry) in pieces.items():
         gflop[name], gbytes[name] = call_cost(jax.vmap(fn), carry, keys, configs)
@@ -146,6 +161,12 @@ def profile(trainer, seeds: int, iters: int, repeats: int) -> tuple[dict, dict, 
               f"{mm[name]:8.1f} in products ({mm[name] / out[name]:6.2f} TFLOP/s), "
               f"{gbytes[name]:8.2f} GB {fused} (at most {gbytes[name] / out[name] * 1e3:7.1f} "
               "GB/s)", flush=True)
+        if name in KERNEL_PIECES:
+            kernels[name] = compiled_kernel_ops(jax.vmap(fn), carry, keys, configs)
+            top = ", ".join(f"{k} {v}" for k, v in kernels[name].items() if k != "total")
+            print(f"  {'':15s} {kernels[name]['total']} kernels in the compiled program, "
+                  f"{1e3 * out[name] / kernels[name]['total']:.1f} us each on average "
+                  f"({top})", flush=True)
     evaluate = jax.vmap(lambda r, k: trainer.evaluate(trainer.policy_params(r.train), k))
     gflop["evaluate"], gbytes["evaluate"] = call_cost(evaluate, runner, keys)
     mm["evaluate"] = products_gflop(evaluate, runner, keys)
@@ -155,7 +176,7 @@ def profile(trainer, seeds: int, iters: int, repeats: int) -> tuple[dict, dict, 
     print(f"  {'evaluate':15s} {out['evaluate']:9.3f} ms per call, {gflop['evaluate']:8.1f} "
           f"GFLOP by XLA ({mm['evaluate']:.1f} in products) and {gbytes['evaluate']:.2f} GB "
           f"{fused} in a loop step", flush=True)
-    return out, gflop, gbytes, mm
+    return out, gflop, gbytes, mm, kernels
 
 
 def products_gflop(fn, *args) -> float:
@@ -220,7 +241,8 @@ def main(argv=None) -> dict:
     print(f"{c.task} ({args.obs}), {args.preset} preset, {args.seeds} seed(s), {c.num_envs} "
           f"envs, batch {c.batch_size}, {c.updates_per_step} update(s) per step, on {kind}, "
           f"jax {jax.__version__}")
-    ms, gflop, gbytes, products = profile(trainer, args.seeds, args.iters, args.repeats)
+    ms, gflop, gbytes, products, kernels = profile(trainer, args.seeds, args.iters,
+                                                   args.repeats)
     interval = c.iters_per_eval * ms["train_step"] + ms["evaluate"]
     shares = {"train_steps": c.iters_per_eval * ms["train_step"] / interval,
               "evaluate": ms["evaluate"] / interval}
@@ -234,7 +256,7 @@ def main(argv=None) -> dict:
                   sys.argv[1:] if argv is None else argv),
               "task": c.task, "obs": args.obs, "preset": args.preset, "seeds": args.seeds,
               "overrides": overrides, "ms_per_call": ms, "gflop_per_call": gflop,
-              "products_gflop_per_call": products,
+              "products_gflop_per_call": products, "kernels_per_call": kernels,
               "gb_accessed_unfused_per_call": gbytes, "cost_source": cost_source(),
               "iters_per_eval": c.iters_per_eval, "interval_s": interval / 1e3,
               "shares": shares, "env_steps_per_s": steps_per_s}

@@ -2,6 +2,8 @@
 
 import json
 
+import pytest
+
 import roca_jax.cli
 from experiments.common import write_result
 
@@ -91,3 +93,91 @@ def test_matmul_flops_counts_products_convolutions_scans_and_the_costlier_branch
     with pytest.raises(ValueError, match="while_loop"):
         matmul_flops(loop, jnp.ones((2, 2)))
     assert matmul_flops(loop, jnp.ones((2, 2)), while_trips=3) == 3 * 16
+
+
+HLO = """HloModule jit_f, entry_computation_layout={(f32[8,8]{1,0})->f32[]}
+
+FileLocations
+1 {file_name_id=1 function_name_id=1 line=6 end_line=6 column=6 end_column=39}
+
+%fused_mul (p0: f32[8,8]) -> f32[8,8] {
+  %p0 = f32[8,8]{1,0} parameter(0)
+  ROOT %m = f32[8,8]{1,0} multiply(%p0, %p0)
+}
+
+%add_reducer (a: f32[], b: f32[]) -> f32[] {
+  %a = f32[] parameter(0)
+  %b = f32[] parameter(1)
+  ROOT %s = f32[] add(%a, %b)
+}
+
+%body (t: (s32[], f32[8,8])) -> (s32[], f32[8,8]) {
+  %t = (s32[], f32[8,8]{1,0}) parameter(0)
+  %g = f32[8,8]{1,0} get-tuple-element(%t), index=1
+  %f = f32[8,8]{1,0} fusion(%g), kind=kLoop, calls=%fused_mul
+  %d = f32[8,8]{1,0} custom-call(%f, %g), custom_call_target="__cublas$gemm"
+  %i = s32[] get-tuple-element(%t), index=0
+  ROOT %r = (s32[], f32[8,8]{1,0}) tuple(%i, %d)
+}
+
+%cond (t2: (s32[], f32[8,8])) -> pred[] {
+  %t2 = (s32[], f32[8,8]{1,0}) parameter(0)
+  %j = s32[] get-tuple-element(%t2), index=0
+  %c = s32[] constant(3)
+  ROOT %lt = pred[] compare(%j, %c), direction=LT
+}
+
+%left (x: f32[8,8]) -> f32[8,8] {
+  %x = f32[8,8]{1,0} parameter(0)
+  ROOT %y = f32[8,8]{1,0} copy(%x)
+}
+
+%right (x2: f32[8,8]) -> f32[8,8] {
+  %x2 = f32[8,8]{1,0} parameter(0)
+  ROOT %y2 = f32[8,8]{1,0} negate(%x2)
+}
+
+ENTRY %main (x0: f32[8,8]) -> f32[] {
+  %x0 = f32[8,8]{1,0} parameter(0)
+  %z = s32[] constant(0)
+  %init = (s32[], f32[8,8]{1,0}) tuple(%z, %x0)
+  %w = (s32[], f32[8,8]{1,0}) while(%init), condition=%cond, body=%body
+  %o = f32[8,8]{1,0} get-tuple-element(%w), index=1
+  %p = pred[] constant(true)
+  %k = f32[8,8]{1,0} conditional(%p, %o, %o), true_computation=%left, false_computation=%right
+  %zero = f32[] constant(0)
+  ROOT %sum = f32[] reduce(%k, %zero), dimensions={0,1}, to_apply=%add_reducer
+}
+"""
+
+
+def test_kernel_ops_counts_what_control_flow_reaches_and_not_what_kernels_call():
+    from experiments.common import kernel_ops
+
+    # The loop body's fusion and gemm, its condition's compare, both branches' ops and the
+    # entry's reduce; not the fused multiply, the reducer's add or any structural op.
+    assert kernel_ops(HLO) == {"fusion": 1, "custom-call": 1, "compare": 1, "copy": 1,
+                               "negate": 1, "reduce": 1, "total": 6}
+    branches = HLO.replace("true_computation=%left, false_computation=%right",
+                           "branch_computations={%left, %right}")
+    assert kernel_ops(branches) == kernel_ops(HLO)
+    with pytest.raises(ValueError, match="no ENTRY computation"):
+        kernel_ops(HLO.replace("ENTRY ", ""))
+
+
+def test_compiled_kernel_ops_counts_a_loop_body_once_on_this_backend():
+    import jax
+    import jax.numpy as jnp
+
+    from experiments.common import compiled_kernel_ops
+
+    def looped(x, trips):
+        def body(c):
+            return c[0] + 1, jnp.sin(c[1]) @ c[1]
+        return jax.lax.while_loop(lambda c: c[0] < trips, body, (0, x))[1].sum()
+
+    x = jnp.ones((8, 8))
+    three = compiled_kernel_ops(lambda v: looped(v, 3), x)
+    thirty = compiled_kernel_ops(lambda v: looped(v, 30), x)
+    assert three == thirty and three["total"] >= 3  # the body's ops, not the trips
+    assert three.get("fusion", 0) >= 1  # the sine runs inside a fusion, counted as one
