@@ -56,7 +56,9 @@
 #             ../slate_navs_<word, "=" and "," as "_">, time-limited to what is left (short_slate
 #             below, as OR); params, metrics and attention maps come back
 #   NAV=1     a chunk of the Navigation5x5 SLATE on the paper's schedule (resumes from
-#             ../slate_nav_paper, or from runs/resume/slate_nav_paper when carried)
+#             ../slate_nav_paper, or from runs/resume/slate_nav_paper when carried, or from
+#             the committed experiments/results/slate_navigation5x5_paper_chunks/
+#             resume_state.tar.xz); its state comes back as slate_nav_paper.tar
 # Set a step to 0 to skip it, e.g. `OR=0 NAV=0 LIMIT=300 bash experiments/gpu_call.sh`.
 # Run folders, frames and the compilation cache live outside the checkout (../), so that a
 # follow-up call on the warm machine reuses them. Everything comes back as $OUT/res.tar.*
@@ -230,6 +232,9 @@ fi
 if [ "${NAV:-1}" = 1 ] && [ $(left) -gt 150 ]; then
   R=../slate_nav_paper
   if [ -d runs/resume/slate_nav_paper ] && [ ! -d $R ]; then cp -r runs/resume/slate_nav_paper $R; fi
+  # A fresh checkout holds no ignored runs/: the newest chunk's state is committed.
+  COMMITTED=experiments/results/slate_navigation5x5_paper_chunks/resume_state.tar.xz
+  if [ -f $COMMITTED ] && [ ! -d $R ]; then tar -C .. -xJf $COMMITTED; st "resuming the committed SLATE chunk state"; fi
   if [ -d $R/checkpoints ]; then RES="--resume"; else RES=""; fi
   TL=$(( $(left) - 45 ))
   st "nav paper-schedule chunk $RES time-limit $TL"
