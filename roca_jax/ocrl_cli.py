@@ -114,8 +114,12 @@ def encoder_fn(config, env, env_params, slate_dir):
     else the ground-truth object vectors."""
     if config.obs_mode == "slots":
         from roca_jax.slate import SlateEncoder
+        from roca_jax.trainer import with_frozen_encoder_settings
 
-        return ppo.slate_encoder(SlateEncoder.from_run_dir(slate_dir))
+        # slate_conv_dtype applies as for ROCA; slate_preinit_iterations has nothing to act
+        # on, since every frame starts from fresh random slots.
+        return ppo.slate_encoder(with_frozen_encoder_settings(
+            SlateEncoder.from_run_dir(slate_dir), config))
     return ppo.state_encoder(env, env_params)
 
 

@@ -805,6 +805,18 @@ def make_algo_models(config: TrainConfig, discrete: bool, action_size: int):
     raise ValueError(f"algo={algo!r} has no models in the trainer")
 
 
+def with_frozen_encoder_settings(encoder, config):
+    """``encoder`` (a :class:`roca_jax.slate.SlateEncoder`) with the training config's
+    settings of the frozen SLATE (``slate_preinit_iterations``, ``slate_conv_dtype``), where
+    they are set; the checkpoint's own otherwise."""
+    settings = {name: value for name, value in (
+        ("preinit_iterations", config.slate_preinit_iterations),
+        ("conv_dtype", config.slate_conv_dtype)) if value}
+    if not settings:
+        return encoder
+    return dataclasses.replace(encoder, config=encoder.config.replace(**settings))
+
+
 def make_train(config: TrainConfig, *, encoder: slate_lib.SlateEncoder | None = None,
                env=None) -> Trainer:
     """Build the environment and networks for ``config`` (validated first, before any
@@ -826,12 +838,7 @@ def make_train(config: TrainConfig, *, encoder: slate_lib.SlateEncoder | None = 
     if config.obs_mode == "slots":
         if encoder is None:
             encoder = slate_lib.SlateEncoder.from_task(config.task, config.slate_preset)
-        # The trainer's settings of the frozen encoder, where they differ from its own.
-        settings = {name: value for name, value in (
-            ("preinit_iterations", config.slate_preinit_iterations),
-            ("conv_dtype", config.slate_conv_dtype)) if value}
-        if settings:
-            encoder = dataclasses.replace(encoder, config=encoder.config.replace(**settings))
+        encoder = with_frozen_encoder_settings(encoder, config)
         for field, have in (("num_slots", encoder.num_slots), ("slot_size", encoder.slot_dim)):
             want = getattr(config, field)
             if want and want != have:

@@ -319,6 +319,24 @@ def test_the_trainer_can_encode_with_bfloat16_convolutions(nav, nav_run, encode)
         make_train(nav.config.replace(slate_conv_dtype="float16"), encoder=nav.encoder)
 
 
+def test_ocrl_encodes_with_the_trainers_conv_dtype_too(nav, nav_run, monkeypatch):
+    """``--algo ocrl`` reads the frozen SLATE through the same settings as ROCA, so that an
+    ablation figure's runs with ``slate_conv_dtype=bfloat16`` all encode alike."""
+    from roca_jax import ocrl_cli
+    from roca_jax.trainer import with_frozen_encoder_settings
+
+    monkeypatch.setattr(slate.SlateEncoder, "from_run_dir",
+                        classmethod(lambda cls, run_dir: nav.encoder))
+    config = nav.config.replace(algo="ocrl", slate_conv_dtype="bfloat16")
+    encode_fn = ocrl_cli.encoder_fn(config, nav.env, nav.env_params, "unused")
+    frames, key = nav_run[1][2].frames, jax.random.key(3)
+    ours = np.asarray(encode_fn(frames, None, key))
+    bf16 = with_frozen_encoder_settings(nav.encoder, config)
+    assert bf16.config.conv_dtype == "bfloat16" and nav.encoder.config.conv_dtype == "float32"
+    np.testing.assert_array_equal(ours, np.asarray(bf16(frames, key)))
+    assert not np.array_equal(ours, np.asarray(nav.encoder(frames, key)))
+
+
 def test_fresh_slots_run_the_full_iterations_when_pre_initialised_ones_run_fewer(
         nav, nav_run, encoder):
     """``slate_preinit_iterations=1`` with a 2-iteration SLATE: frames started from the last
