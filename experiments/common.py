@@ -200,10 +200,3 @@ def kernel_ops(hlo_text: str) -> dict[str, int]:
             if op not in _NO_KERNEL:
                 counts[op] = counts.get(op, 0) + 1
     return dict(sorted(counts.items(), key=lambda kv: -kv[1])) | {"total": sum(counts.values())}
-
-
-def compiled_kernel_ops(fn, *args) -> dict[str, int]:
-    """:func:`kernel_ops` of ``jax.jit(fn)`` compiled for ``args`` on the default backend."""
-    import jax
-
-    return kernel_ops(jax.jit(fn).lower(*args).compile().as_text())

@@ -42,13 +42,7 @@ import sys
 import jax
 import jax.numpy as jnp
 
-from experiments.common import (
-    compiled_kernel_ops,
-    cost_counts,
-    matmul_flops,
-    time_call,
-    write_result,
-)
+from experiments.common import cost_counts, kernel_ops, matmul_flops, time_call, write_result
 from roca_jax import slate
 from roca_jax.cli import add_nondeterministic_argument, parse_overrides, request_gpu_determinism
 from roca_jax.config import make_config, stack_configs
@@ -152,7 +146,12 @@ def profile(trainer, seeds: int, iters: int,
     out, gflop, gbytes, mm, kernels = {}, {}, {}, {}, {}
     fused = "unfused" if cost_source() == "lowered" else "fused"
     for name, (fn, carry) in pieces.items():
-        gflop[name], gbytes[name] = call_cost(jax.vmap(fn), carry, keys, configs)
+        # One compilation serves both the kernel count and, where the lowered program has
+        # no count, XLA's cost.
+        compiled = (jax.jit(jax.vmap(fn)).lower(carry, keys, configs).compile()
+                    if name in KERNEL_PIECES else None)
+        gflop[name], gbytes[name] = call_cost(jax.vmap(fn), carry, keys, configs,
+                                              compiled=compiled)
         mm[name] = products_gflop(jax.vmap(fn), carry, keys, configs)
         f = scanned(fn, iters)
         seconds = time_chained(lambda x, f=f: f(x, keys, configs), carry, repeats)
@@ -162,7 +161,7 @@ def profile(trainer, seeds: int, iters: int,
               f"{gbytes[name]:8.2f} GB {fused} (at most {gbytes[name] / out[name] * 1e3:7.1f} "
               "GB/s)", flush=True)
         if name in KERNEL_PIECES:
-            kernels[name] = compiled_kernel_ops(jax.vmap(fn), carry, keys, configs)
+            kernels[name] = kernel_ops(compiled.as_text())
             top = ", ".join(f"{k} {v}" for k, v in kernels[name].items() if k != "total")
             print(f"  {'':15s} {kernels[name]['total']} kernels in the compiled program, "
                   f"{1e3 * out[name] / kernels[name]['total']:.1f} us each on average "
@@ -187,7 +186,7 @@ def products_gflop(fn, *args) -> float:
     return matmul_flops(fn, *args, while_trips=1) / 1e9
 
 
-def call_cost(fn, *args) -> tuple[float, float]:
+def call_cost(fn, *args, compiled=None) -> tuple[float, float]:
     """XLA's count of the floating-point operations (GFLOP) and of the bytes read and
     written (GB) of one call of ``fn``, from the lowered program, before optimisation and
     fusion, nothing compiled (so the bytes are an upper bound on what the fused program
@@ -199,10 +198,13 @@ def call_cost(fn, *args) -> tuple[float, float]:
     The GPU backend gives no count for a lowered program (session 29's H100 profile came back
     all NaN), so there the count is taken from the compiled program: the same operations
     after optimisation, and the bytes after fusion, which are no longer an upper bound but
-    what the fused kernels move by XLA's model. ``cost_source`` in the result says which."""
-    flops, nbytes = cost_counts(jax.jit(fn).lower(*args).cost_analysis())
+    what the fused kernels move by XLA's model. ``cost_source`` in the result says which.
+    ``compiled``: the same program already compiled, so that it is not compiled again."""
+    lowered = jax.jit(fn).lower(*args)
+    flops, nbytes = cost_counts(lowered.cost_analysis())
     if flops != flops:  # NaN: the lowered program carries no count on this backend
-        flops, nbytes = cost_counts(jax.jit(fn).lower(*args).compile().cost_analysis())
+        compiled = lowered.compile() if compiled is None else compiled
+        flops, nbytes = cost_counts(compiled.cost_analysis())
     return flops / 1e9, nbytes / 1e9
 
 

@@ -49,7 +49,8 @@ def test_trim_wheel_refuses_a_prefix_that_matches_nothing(tmp_path):
     assert os.listdir(tmp_path) == ["pkg-1.0-py3-none-any.whl"]  # no temporary file left
 
 
-def test_travel_size_counts_tracked_untracked_and_carried_but_not_ignored(tmp_path):
+def test_travel_size_counts_tracked_untracked_and_carried_but_not_ignored(tmp_path,
+                                                                          monkeypatch):
     def git(*args):
         subprocess.run(["git", "-C", str(tmp_path), *args], check=True, capture_output=True)
 
@@ -69,6 +70,8 @@ def test_travel_size_counts_tracked_untracked_and_carried_but_not_ignored(tmp_pa
     out = travel_size.travel_bytes(str(tmp_path), [".whl", "nowhere"])
     assert out["total"] == 1000 + 200 + gitignore + 3000
     assert out["by_folder"][".whl"] == 3000 and out["missing"] == ["nowhere"]
-    (tmp_path / ".whl" / "huge.whl").write_bytes(b"\0" * (travel_size.LIMIT_BYTES + 1))
+    # Over the limit with the carried wheels, under it without them (a small limit, so that
+    # the test writes no 64 MiB file).
+    monkeypatch.setattr(travel_size, "LIMIT_BYTES", 1000 + 200 + gitignore + 2999)
     assert travel_size.main(["--root", str(tmp_path), ".whl"]) == 1
     assert travel_size.main(["--root", str(tmp_path)]) == 0

@@ -165,11 +165,14 @@ def test_kernel_ops_counts_what_control_flow_reaches_and_not_what_kernels_call()
         kernel_ops(HLO.replace("ENTRY ", ""))
 
 
-def test_compiled_kernel_ops_counts_a_loop_body_once_on_this_backend():
+def test_kernel_ops_counts_a_compiled_loop_body_once_on_this_backend():
     import jax
     import jax.numpy as jnp
 
-    from experiments.common import compiled_kernel_ops
+    from experiments.common import kernel_ops
+
+    def compiled_kernel_ops(fn, x):
+        return kernel_ops(jax.jit(fn).lower(x).compile().as_text())
 
     def looped(x, trips):
         def body(c):
