@@ -28,10 +28,12 @@
 #             resumed from its checkpoint on a warm machine (200k steps take
 #             about 8 min on an H100 at 1,430 steps/s for the three: LIMIT=560, or two
 #             calls); metrics, config, log back
-#   ORPIX=0   issue 6: ROCA from pixels on Object Reaching (VOYC), paper preset, 3 vmapped
-#             seeds, bf16 matmuls and replay, ORPIX_STEPS (default 300k: a run must finish on
-#             one machine, which goes back after 30 min held, and the paper's 1M would not)
-#             per seed, the same checkpointing as NAVPIX (carry .whl_mujoco too)
+#   ORPIX=0   issue 6: ROCA from pixels on Object Reaching (VOYC), paper preset, PIX_SEEDS
+#             vmapped seeds (one per run: PIX_SEEDS=1 PIX_SEED=S), bf16 matmuls and replay,
+#             ORPIX_STEPS (default the paper's 1M: one seed took 875 s on an H200 over two
+#             calls on one warm machine) per seed, the same checkpointing as NAVPIX, ORPIX_SET
+#             (e.g. "--set shared_world_model=false") after PIXEL_SET, in ../or_pixels<its
+#             slug>_sS (carry .whl_mujoco too)
 #   PIXV_VARIANTS issue 6's probes: for each word FIELD=VALUE[,FIELD=VALUE] (default none),
 #             the Navigation5x5 run from pixels as NAVPIX with those --set values after
 #             PIXEL_SET, PIXV_STEPS (default 200k) per seed, in ../nav_pixv_<word, "=", ","
@@ -204,7 +206,8 @@ if [ "${DETPIX:-0}" = 1 ] && [ $(left) -gt 150 ]; then
   python3 -m experiments.same_numbers ../detpix $REF --chunks 2 --out $OUT/detpix_same.json 2>&1 | tee -a $OUT/detpix.txt
   bring_back ../detpix detpix
 fi
-[ "${ORPIX:-0}" = 1 ] && pixel_run or_pixels object_reaching ${ORPIX_STEPS:-300000}
+# One folder per ORPIX_SET, so that a warm machine never resumes another config's run.
+[ "${ORPIX:-0}" = 1 ] && pixel_run or_pixels$(slug "${ORPIX_SET:-}") object_reaching ${ORPIX_STEPS:-1000000} ${ORPIX_SET:-}
 for v in ${PIXV_VARIANTS:-}; do
   SETS=""; for fv in ${v//,/ }; do SETS="$SETS --set $fv"; done
   pixel_run nav_pixv_${v//[=,.]/_} navigation5x5 ${PIXV_STEPS:-200000} $SETS || break
