@@ -177,6 +177,21 @@ def polyak(target: Params, online: Params, tau) -> Params:
 
 #: ALGOs whose critic predicts ``Q(z, a)`` directly (``roca_jax.mlp_models``): no world model,
 #: critic / actor / temperature optimisers (``TrainState.wm`` is an empty dict).
+#: Uniform random actions the evaluation ranks by the critic at each start state
+#: (continuous tasks; discrete ones rank every action): :meth:`Trainer.candidate_actions`.
+Q_CANDIDATES = 32
+
+
+def q_action_spread(q_greedy: jax.Array, q_candidates: jax.Array) -> dict:
+    """How the critic ranks actions at ``n`` states, from the greedy action's Q ``[n]`` and
+    candidate actions' Q ``[n, M]``: ``eval_q_spread``, the mean over states of the
+    candidates' range ``max - min``, and ``eval_q_greedy_gap``, the mean of
+    ``max(0, max_candidates - Q_greedy)``."""
+    best = jnp.max(q_candidates, axis=-1)
+    return {"eval_q_spread": jnp.mean(best - jnp.min(q_candidates, axis=-1)),
+            "eval_q_greedy_gap": jnp.mean(jnp.maximum(best - q_greedy, 0.0))}
+
+
 DIRECT_Q_ALGOS = ("sac_slate", "sac_gnn_slate", "sac_cnn")
 #: ALGOs with ROCA's GNN models (switches from the config).
 GNN_ALGOS = ("roca", "roca_no_tuning", "roca_no_action_edge", "roca_no_action_node",
@@ -681,7 +696,12 @@ class Trainer:
         beside ``eval_discounted_return``, those episodes' ``sum_t gamma^t r_t``. Q is a soft
         value (it counts the entropy bonus the policy expects), so it may exceed the greedy
         return by up to about ``alpha H / (1 - gamma)``; a gap beyond that is the critic
-        overestimating."""
+        overestimating. With it, how the critic ranks other actions there
+        (:func:`q_action_spread`): ``eval_q_spread``, the range of min Q over every action
+        (discrete) or ``Q_CANDIDATES`` uniform random ones (continuous), and
+        ``eval_q_greedy_gap``, how far the best of them is above the greedy action's Q. A
+        spread near 0 is a critic that barely tells actions apart; a gap near 0 is an actor
+        at the critic's optimum."""
         k_both, k_unseen = jax.random.split(key)
         n = self.config.eval_episodes
         q_start = critic is not None and self.algo in GNN_ALGOS and not self.raw_pixels
@@ -700,6 +720,11 @@ class Trainer:
             q = double_q_values(self.models, wm, values, z, action_vector(self.models, action),
                                 self.config.gamma, self.config.shared_world_model)
             metrics["eval_q_start"] = jnp.min(q, axis=0).mean()
+            # Its own key, folded from the evaluation's: the episodes' keys stay as they were.
+            candidates = self.candidate_actions(jax.random.fold_in(key, 1), n)
+            q_all = double_q_values(self.models, wm, values, z[:, None], candidates,
+                                    self.config.gamma, self.config.shared_world_model)
+            metrics.update(q_action_spread(jnp.min(q, axis=0), jnp.min(q_all, axis=0)))
             metrics["eval_discounted_return"] = both["discounted_return"][:n].mean()
         unseen = unseen_distractor_colors(self.env_params)
         if unseen is not None and self.config.unseen_eval_episodes > 0:
@@ -709,6 +734,14 @@ class Trainer:
             metrics.update(eval_return_unseen=far["return"].mean(),
                            eval_success_unseen=far["success"].mean())
         return metrics
+
+    def candidate_actions(self, key: jax.Array, n: int) -> jax.Array:
+        """GNN action inputs ``[n, M, A]`` to rank at ``n`` states: every one-hot action
+        (discrete, ``M = A``) or ``Q_CANDIDATES`` uniform draws from ``[-1, 1]^A``."""
+        size = self.models.action_size
+        if self.models.discrete:
+            return jnp.broadcast_to(jnp.eye(size), (n, size, size))
+        return jax.random.uniform(key, (n, Q_CANDIDATES, size), minval=-1.0, maxval=1.0)
 
     def train_step(self, runner: RunnerState, config: TrainConfig):
         """One step of training: act on the current slots, step every environment, encode,

@@ -1,6 +1,7 @@
 """The compiled ROCA:state trainer at tiny sizes: it runs, seeds vmap, configs are checked."""
 
 import dataclasses
+from types import SimpleNamespace
 
 import jax
 import jax.numpy as jnp
@@ -10,7 +11,7 @@ import pytest
 import envs
 from roca_jax.config import TrainConfig, make_config, stack_configs
 from roca_jax.losses import action_vector, double_q_values
-from roca_jax.trainer import make_train, polyak
+from roca_jax.trainer import Q_CANDIDATES, Trainer, make_train, polyak, q_action_spread
 
 TINY = dict(num_envs=4, total_steps=48, prefill_steps=16, buffer_size=64, batch_size=8,
             eval_every=16, eval_episodes=3, hidden=8, num_layers=1, embed_dim=8,
@@ -300,3 +301,37 @@ def test_evaluation_reports_the_critics_start_value_beside_the_discounted_return
                                    action_vector(trainer.models, a), trainer.config.gamma),
                    axis=0).mean()
     np.testing.assert_allclose(with_q["eval_q_start"], want, rtol=1e-5)
+
+    # How the critic ranks every action there: Q of each one-hot action, by hand.
+    every = jnp.stack([jnp.min(double_q_values(
+        trainer.models, ts.wm, ts.values, z,
+        action_vector(trainer.models, jnp.full(n, i)), trainer.config.gamma), axis=0)
+        for i in range(trainer.models.action_size)], axis=-1)  # [n, A]
+    greedy_q = np.take_along_axis(np.asarray(every), np.asarray(a)[:, None], axis=1)[:, 0]
+    spread = np.asarray(every).max(-1) - np.asarray(every).min(-1)
+    np.testing.assert_allclose(with_q["eval_q_spread"], spread.mean(), rtol=1e-4)
+    np.testing.assert_allclose(with_q["eval_q_greedy_gap"],
+                               (np.asarray(every).max(-1) - greedy_q).mean(), rtol=1e-4,
+                               atol=1e-6)
+    # An untrained critic still tells the actions apart, and ranks the greedy one as one of
+    # them: its gap is at most the range.
+    assert float(with_q["eval_q_spread"]) > 0
+    assert 0 <= float(with_q["eval_q_greedy_gap"]) <= float(with_q["eval_q_spread"])
+
+
+def test_q_action_spread_is_the_candidates_range_and_the_best_ones_lead():
+    q_candidates = jnp.array([[0.1, 0.5, 0.3], [2.0, 2.0, 1.0]])
+    got = q_action_spread(jnp.array([0.3, 2.5]), q_candidates)
+    # ranges 0.4 and 1.0; leads over the greedy action 0.2 and none (it beats them all)
+    np.testing.assert_allclose(got["eval_q_spread"], 0.7, rtol=1e-6)
+    np.testing.assert_allclose(got["eval_q_greedy_gap"], 0.1, rtol=1e-6)
+
+
+def test_candidate_actions_are_every_one_hot_or_uniform_draws_in_the_action_box():
+    stand_in = SimpleNamespace(models=SimpleNamespace(discrete=True, action_size=4))
+    one_hots = Trainer.candidate_actions(stand_in, jax.random.key(0), 3)
+    np.testing.assert_array_equal(one_hots, np.broadcast_to(np.eye(4), (3, 4, 4)))
+    stand_in.models = SimpleNamespace(discrete=False, action_size=3)
+    draws = np.asarray(Trainer.candidate_actions(stand_in, jax.random.key(0), 5))
+    assert draws.shape == (5, Q_CANDIDATES, 3)
+    assert draws.min() >= -1 and draws.max() <= 1 and draws.std() > 0.4  # uniform: 0.577
