@@ -175,8 +175,6 @@ def polyak(target: Params, online: Params, tau) -> Params:
     return jax.tree.map(lambda t, o: (1.0 - tau) * t + tau * o, target, online)
 
 
-#: ALGOs whose critic predicts ``Q(z, a)`` directly (``roca_jax.mlp_models``): no world model,
-#: critic / actor / temperature optimisers (``TrainState.wm`` is an empty dict).
 #: Uniform random actions the evaluation ranks by the critic at each start state
 #: (continuous tasks; discrete ones rank every action): :meth:`Trainer.candidate_actions`.
 Q_CANDIDATES = 32
@@ -192,6 +190,8 @@ def q_action_spread(q_greedy: jax.Array, q_candidates: jax.Array) -> dict:
             "eval_q_greedy_gap": jnp.mean(jnp.maximum(best - q_greedy, 0.0))}
 
 
+#: ALGOs whose critic predicts ``Q(z, a)`` directly (``roca_jax.mlp_models``): no world model,
+#: critic / actor / temperature optimisers (``TrainState.wm`` is an empty dict).
 DIRECT_Q_ALGOS = ("sac_slate", "sac_gnn_slate", "sac_cnn")
 #: ALGOs with ROCA's GNN models (switches from the config).
 GNN_ALGOS = ("roca", "roca_no_tuning", "roca_no_action_edge", "roca_no_action_node",
