@@ -1,0 +1,127 @@
+"""Per-seed summary of a finished training run: the numbers a result's ``record.json`` quotes.
+
+    python -m experiments.run_summary RUN_DIR [--metric eval_success] [--last 20]
+        [--from-step 500000] [--reach 0.9] [--below 0.2] [--log LOG] [--out FILE]
+
+For each seed of ``RUN_DIR`` (``config.json`` and ``metrics.jsonl`` of ``python -m
+roca_jax.train``) it gives the final value of ``--metric``, the mean of the last ``--last``
+evaluations (of every logged ``eval_*`` metric and ``train_return``), the mean from
+``--from-step`` on, the first step where the metric reaches ``--reach`` and how many
+evaluations do, and the steps from ``--from-step`` on where it falls below ``--below`` (a
+policy that learned and then lost it), with the critic's start value ``eval_q_start`` at
+those steps where the run logs it. ``--log`` reads the training log's progress lines
+(``... steps   1,561 steps/s``) and adds the median rate, leaving out each call's first line,
+which includes compilation. Before this, session records were summed up by hand.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+
+import numpy as np
+
+from experiments.compare_runs import load_run
+
+_RATE = re.compile(r"\]\s+([\d,]+) steps\s+([\d,]+) steps/s")
+
+
+def _means(rows: list[dict]) -> dict[str, float]:
+    keys = sorted({k for r in rows for k in r if k.startswith("eval_") or k == "train_return"})
+    return {k: round(float(np.mean([r[k] for r in rows if k in r])), 4) for k in keys}
+
+
+def seed_summary(rows: list[dict], metric: str, last: int, from_step: float, reach: float,
+                 below: float) -> dict:
+    """Summary of one seed's rows (any order); ``ValueError`` if a row lacks ``metric``."""
+    rows = sorted(rows, key=lambda r: r["env_steps"])
+    missing = [int(r["env_steps"]) for r in rows if metric not in r]
+    if missing:
+        raise ValueError(f"metric {metric!r} is missing at steps {missing[:5]}; the rows log "
+                         f"{sorted(k for k in rows[0] if k.startswith('eval_'))}")
+    values = [float(r[metric]) for r in rows]
+    late = [r for r in rows if r["env_steps"] >= from_step]
+    reached = [int(r["env_steps"]) for r, v in zip(rows, values, strict=True) if v >= reach]
+    low = [r for r in late if float(r[metric]) < below]
+    out = {
+        "evaluations": len(rows),
+        "final_step": int(rows[-1]["env_steps"]),
+        f"final_{metric}": round(values[-1], 4),
+        f"mean_of_last_{last}_evaluations": _means(rows[-last:]),
+        f"mean_from_{int(from_step)}": _means(late) if late else {},
+        f"first_step_with_{metric}_at_least_{reach:g}": reached[0] if reached else None,
+        f"evaluations_with_{metric}_at_least_{reach:g}": len(reached),
+        f"steps_from_{int(from_step)}_with_{metric}_below_{below:g}":
+            [int(r["env_steps"]) for r in low],
+    }
+    if low and all("eval_q_start" in r for r in low):
+        out["eval_q_start_at_those_steps"] = [round(float(r["eval_q_start"]), 3) for r in low]
+    return out
+
+
+def log_rate(text: str) -> dict:
+    """Median and range of the progress lines' steps/s, leaving out each call's first line
+    (a call starts at its header, the line with ``env steps each (``, or at the log's top)."""
+    rates, first = [], True
+    for line in text.splitlines():
+        if "env steps each (" in line:
+            first = True
+            continue
+        match = _RATE.search(line)
+        if match is None:
+            continue
+        if not first:
+            rates.append(int(match.group(2).replace(",", "")))
+        first = False
+    if not rates:
+        raise ValueError("the log has no progress line ('... N steps  R steps/s') past a "
+                         "call's first")
+    return {"env_steps_per_s_median": int(np.median(rates)), "min": min(rates),
+            "max": max(rates), "lines": len(rates)}
+
+
+def summary(run_dir: str, metric: str = "eval_success", last: int = 20,
+            from_step: float = 500_000, reach: float = 0.9, below: float = 0.2,
+            log: str | None = None) -> dict:
+    if last < 1:
+        raise ValueError(f"--last must be at least 1, got {last}")
+    saved, rows = load_run(run_dir)
+    seeds = sorted({int(r.get("seed", 0)) for r in rows})
+    out = {"run_dir": run_dir, "task": saved["config"].get("task"),
+           "algo": saved["config"].get("algo"), "metric": metric,
+           "per_seed": {str(s): seed_summary([r for r in rows if int(r.get("seed", 0)) == s],
+                                             metric, last, from_step, reach, below)
+                        for s in seeds}}
+    if log is not None:
+        with open(log) as f:
+            out["rate"] = log_rate(f.read())
+    return out
+
+
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("run_dir")
+    p.add_argument("--metric", default="eval_success")
+    p.add_argument("--last", type=int, default=20)
+    p.add_argument("--from-step", type=float, default=500_000)
+    p.add_argument("--reach", type=float, default=0.9)
+    p.add_argument("--below", type=float, default=0.2)
+    p.add_argument("--log", default=None, help="training log whose progress lines give the rate")
+    p.add_argument("--out", default=None, help="write the summary here as JSON too")
+    a = p.parse_args(argv)
+    try:
+        result = summary(a.run_dir, a.metric, a.last, a.from_step, a.reach, a.below, a.log)
+    except (ValueError, OSError) as e:
+        sys.exit(f"run_summary: {e}")
+    text = json.dumps(result, indent=2)
+    print(text, flush=True)
+    if a.out:
+        with open(a.out, "w") as f:
+            f.write(text + "\n")
+    return result
+
+
+if __name__ == "__main__":
+    main()
