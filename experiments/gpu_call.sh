@@ -17,8 +17,10 @@
 #             skips the run without it)
 #   NAVPIX=1  issue 6: ROCA from pixels on Navigation5x5, paper preset, PIX_SEEDS (default 3)
 #             vmapped seeds from PIX_SEED (see pixel_run below), bf16
-#             matmuls and replay, NAVPIX_STEPS (default 400k; buffer as large) per seed, checkpointed every 10 evaluations and at the time limit
-#             (resumes on a warm machine); metrics, config and log come back
+#             matmuls and replay, NAVPIX_STEPS (default 400k; buffer as large) per seed,
+#             checkpointed at the time limit and every PIX_CKPT evaluations (default 100:
+#             at the time limit alone; see pixel_run) (resumes on a warm machine); metrics,
+#             config and log come back
 #   STATE=0   ROCA:state on STATE_TASK (default navigation5x5; e.g. object_reaching, then
 #             carry .whl_mujoco and the folder is ../object_reaching_state<...>), paper preset,
 #             STATE_SEEDS (default 3) vmapped seeds from seed
@@ -168,7 +170,13 @@ bring_back() {
 # ../NAME_sS (one-seed runs merge into one curve with experiments/merge_seed_runs.py);
 # PIXEL_SET adds options to every run, e.g. PIXEL_SET="--set slate_conv_dtype=bfloat16".
 # With 300 s or less left it runs nothing, says so and returns 1; a run that finished in an
-# earlier call on the machine (../NAME/DONE) is skipped.
+# earlier call on the machine (../NAME/DONE) is skipped. A checkpoint of a run from pixels
+# (its replay buffer of slots, 7.9 GB for one Object Reaching seed) cannot leave the machine,
+# so it serves only the next call on the warm machine: the one written at the time limit is
+# the one that call resumes. Each save of that size blocked training for about 18 s (session
+# 36: 6 saves and 120 s outside the training chunks in a 547 s call), so by default
+# (PIX_CKPT=100) none is written between, which gives each call about 120k more steps;
+# PIX_CKPT=10 brings back the periodic saves, for a run a crash could cut short.
 pixel_run() {
   local N=$1${PIX_SEED:+_s$PIX_SEED} T=$2 S=$3; shift 3
   local R=../$N
@@ -180,7 +188,7 @@ pixel_run() {
   local TL=$(( $(left) - 60 )) SEEDS="--seeds ${PIX_SEEDS:-3} ${PIX_SEED:+--seed $PIX_SEED}"
   local RES=$(resume_flag $R)
   st "$T from pixels $*, $SEEDS $RES, time-limit $TL"
-  timeout $(( $(left) - 15 )) python3 -m roca_jax.train --task $T --preset paper $SEEDS $RES --steps $S --set buffer_size=$S --set compute_dtype=bfloat16 --set replay_dtype=bfloat16 ${PIXEL_SET:-} "$@" --run-dir $R --time-limit $TL --checkpoint-every 10 2>&1 | tee $OUT/${N}_$(date +%H%M).txt | grep -v "^\s*$" | tail -20
+  timeout $(( $(left) - 15 )) python3 -m roca_jax.train --task $T --preset paper $SEEDS $RES --steps $S --set buffer_size=$S --set compute_dtype=bfloat16 --set replay_dtype=bfloat16 ${PIXEL_SET:-} "$@" --run-dir $R --time-limit $TL --checkpoint-every ${PIX_CKPT:-100} 2>&1 | tee $OUT/${N}_$(date +%H%M).txt | grep -v "^\s*$" | tail -20
   grep -q "^final evaluation" $OUT/${N}_*.txt 2>/dev/null && touch $R/DONE
   mkdir -p $OUT/$N; ls -la $R | tee $OUT/$N/ls.txt
   bring_back $R $N
