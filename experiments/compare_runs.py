@@ -25,7 +25,7 @@ import sys
 
 import numpy as np
 
-from roca_jax.run_log import group_by_point, mean_std_by_step
+from roca_jax.run_log import group_by_point, mean_std_by_step, save_figure
 
 
 def load_run(run_dir: str) -> tuple[dict, list[dict]]:
@@ -99,7 +99,7 @@ def plot(results: list[dict], metric: str, path: str, title: str) -> None:
     ax.set_title(title)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
 
 

@@ -18,14 +18,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
 import sys
 
 import numpy as np
 
 from experiments.compare_runs import load_run
-
-_RATE = re.compile(r"\]\s+([\d,]+) steps\s+([\d,]+) steps/s")
+from experiments.transcribe_train_log import PROGRESS
 
 
 def _means(rows: list[dict]) -> dict[str, float]:
@@ -69,7 +67,7 @@ def log_rate(text: str) -> dict:
         if "env steps each (" in line:
             first = True
             continue
-        match = _RATE.search(line)
+        match = PROGRESS.search(line)
         if match is None:
             continue
         if not first:

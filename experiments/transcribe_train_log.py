@@ -16,7 +16,10 @@ import json
 import os
 import re
 
-_PROGRESS = re.compile(r"\]\s+([\d,]+) steps\s+([\d,]+) steps/s")
+from roca_jax.run_log import save_figure
+
+#: A training log's progress line: environment steps and steps/s (both with thousands commas).
+PROGRESS = re.compile(r"\]\s+([\d,]+) steps\s+([\d,]+) steps/s")
 _EVAL = re.compile(r"eval return ([-+\d.]+) \+- ([\d.]+)\s+success ([\d.]+) \+- ([\d.]+).*?"
                    r"sampled ([-+\d.]+)\s+train return ([-+\d.]+)\s+alpha ([\d.]+)")
 
@@ -25,7 +28,7 @@ def parse(lines: list[str]) -> list[dict]:
     """One row per progress line followed by its evaluation line (a run without a sweep)."""
     rows = []
     for first, second in zip(lines, lines[1:], strict=False):
-        progress, ev = _PROGRESS.search(first), _EVAL.search(second)
+        progress, ev = PROGRESS.search(first), _EVAL.search(second)
         if progress and ev:
             rows.append({
                 "env_steps": int(progress[1].replace(",", "")),
@@ -62,7 +65,7 @@ def plot(rows: list[dict], path: str, title: str, baseline: float | None = None)
     axes[1].set_ylim(0, 1)
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
 
 

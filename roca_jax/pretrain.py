@@ -55,6 +55,7 @@ from roca_jax.cli import (
 )
 from roca_jax.config import stack_configs
 from roca_jax.fg_ari import fg_ari, object_binding, ocrl_ari, slot_stability, touching_pairs
+from roca_jax.run_log import save_figure
 from roca_jax.slate import (
     PRESETS,
     Slate,
@@ -516,7 +517,7 @@ def plot_curves(rows: list[dict], path: str, title: str) -> None:
     axes[2].legend(fontsize=7)
     fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    save_figure(fig, path, dpi=100)
     plt.close(fig)
 
 

@@ -107,6 +107,30 @@ def _band(ax, group, key, steps, style, color, name):
     return True
 
 
+def save_figure(fig, path: str, dpi: int = 100) -> None:
+    """Write a matplotlib figure as a PNG of at most 256 colours, without dithering: the same
+    plot to the eye at about 40% of the RGBA file's bytes (202 KB against 85 KB for an Object
+    Reaching ``eval_curve.png``). Results travel to the GPU machine with every call, within
+    the device tool's 64 MiB, and the repository holds about a hundred such figures."""
+    import io
+
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=dpi)
+    buffer.seek(0)
+    palette_png(buffer, path)
+
+
+def palette_png(source, path: str) -> None:
+    """Re-encode the image ``source`` (a path or an open binary file) as :func:`save_figure`
+    writes figures, to ``path`` (which may be ``source``): for plots saved before it."""
+    from PIL import Image
+
+    with Image.open(source) as image:
+        palette = image.convert("RGB").quantize(
+            colors=256, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE)
+    palette.save(path, optimize=True)
+
+
 def plot_curve(rows: list[dict], path: str, title: str, baseline: float | None = None,
                swept: list[str] = ()) -> None:
     """Evaluation returns (greedy, and sampled where logged) against environment steps, mean
@@ -147,5 +171,5 @@ def plot_curve(rows: list[dict], path: str, title: str, baseline: float | None =
         ax_success.legend(fontsize=7)
     fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    save_figure(fig, path, dpi=100)
     plt.close(fig)

@@ -53,3 +53,30 @@ def test_a_resume_drops_later_rows_and_purges_their_tensorboard_points(tmp_path)
     assert purges == [33]  # TensorBoard hides the first file's points at step 33 and later
     points = [(e.step, e.summary.value[0].simple_value) for e in seed1 if e.HasField("summary")]
     assert points == [(16, -1.0), (32, -2.0), (48, -3.0), (48, -3.0)]  # the last one stands
+
+
+def test_figures_are_saved_as_palette_pngs_of_the_same_plot(tmp_path):
+    """``save_figure``: at most 256 colours, the rendering's size, each pixel within a few
+    levels of the full-colour rendering, and fewer bytes."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from PIL import Image
+
+    from roca_jax.run_log import save_figure
+
+    fig, ax = plt.subplots(figsize=(4, 3))
+    x = np.linspace(0, 1, 200)
+    ax.plot(x, np.sin(8 * x), "-", color="C0")
+    ax.fill_between(x, np.sin(8 * x) - 0.2, np.sin(8 * x) + 0.2, alpha=0.2, color="C0")
+    ax.plot(x, x, ":", color="C1")
+    fig.savefig(tmp_path / "full.png", dpi=100)
+    save_figure(fig, str(tmp_path / "small.png"), dpi=100)
+    plt.close(fig)
+    with Image.open(tmp_path / "small.png") as small, Image.open(tmp_path / "full.png") as full:
+        assert small.mode == "P" and small.size == full.size == (400, 300)
+        diff = np.abs(np.asarray(small.convert("RGB"), np.int16)
+                      - np.asarray(full.convert("RGB"), np.int16))
+    assert np.mean(diff) < 1.0 and np.percentile(diff, 99.9) <= 24
+    assert (tmp_path / "small.png").stat().st_size < (tmp_path / "full.png").stat().st_size
