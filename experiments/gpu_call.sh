@@ -211,9 +211,9 @@ if [ "${DETPIX:-0}" = 1 ] && [ $(left) -gt 150 ]; then
   st "determinism of the pixel loop: 2 evaluations of $REF again"
   rm -rf ../detpix
   timeout $(( $(left) - 15 )) python3 -m roca_jax.train --task navigation5x5 --preset paper --seeds 1 --seed 0 --steps ${DETPIX_STEPS:-1000000} --set buffer_size=${DETPIX_STEPS:-1000000} --set compute_dtype=bfloat16 --set replay_dtype=bfloat16 ${DETPIX_SET:---set slate_conv_dtype=bfloat16 --set slate_preinit_iterations=1} --run-dir ../detpix --stop-after 2 --checkpoint-every 10 2>&1 | grep -v "^\s*$" | tail -6 | tee $OUT/detpix.txt
-  # The critic's action ranking (eval_q_spread, eval_q_greedy_gap) is logged since session 35,
-  # after the committed reference ran.
-  python3 -m experiments.same_numbers ../detpix $REF --chunks 2 --ignore eval_q_spread eval_q_greedy_gap --out $OUT/detpix_same.json 2>&1 | tee -a $OUT/detpix.txt
+  # Metrics added after the committed reference ran (the critic's action ranking, session 35;
+  # the world model's on-policy errors, session 36) are in the rerun only: --shared-fields.
+  python3 -m experiments.same_numbers ../detpix $REF --chunks 2 --shared-fields --out $OUT/detpix_same.json 2>&1 | tee -a $OUT/detpix.txt
   bring_back ../detpix detpix
 fi
 # One folder per ORPIX_SET, so that a warm machine never resumes another config's run.

@@ -1,7 +1,7 @@
 """Whether two training runs logged the same numbers: the determinism check between runs.
 
     python -m experiments.same_numbers RUN_A RUN_B [--chunks N] [--ignore FIELD ...]
-        [--out FILE.json]
+        [--shared-fields] [--out FILE.json]
 
 It reads both runs' ``metrics.jsonl`` (``roca_jax.train`` run folders, or the folders
 ``experiments/results/`` keeps of them) and compares, for every evaluation (``chunk``) up to
@@ -13,6 +13,11 @@ the training config, the seeds) differ, which makes equal numbers no requirement
 config and seed on the same kind of card must give the same numbers (the project's
 determinism rule); two runs made on different machines of one kind also test that their
 compilations chose the same kernels.
+
+A field one run logs and the other does not counts as a difference, unless
+``--shared-fields``: then only the fields both rows have are compared, and the others are
+listed (``fields_in_one_run``). That is the check of a committed run against a rerun by newer
+code that logs more (new evaluation metrics leave the old ones' numbers as they were).
 """
 
 from __future__ import annotations
@@ -71,12 +76,18 @@ def _same(a, b) -> bool:
     return a == b
 
 
-def compare(a: dict, b: dict, chunks: int | None = None, ignore=()) -> dict:
-    """Field-by-field comparison of the rows both runs have (up to evaluation ``chunks``)."""
+def compare(a: dict, b: dict, chunks: int | None = None, ignore=(),
+            shared_fields: bool = False) -> dict:
+    """Field-by-field comparison of the rows both runs have (up to evaluation ``chunks``);
+    with ``shared_fields``, of the fields both rows have."""
     keys = sorted(k for k in a.keys() & b.keys() if chunks is None or k[0] <= chunks)
-    differences, fields = [], 0
+    differences, fields, one_sided = [], 0, set()
     for key in keys:
-        for name in sorted(a[key].keys() | b[key].keys()):
+        names = a[key].keys() | b[key].keys()
+        if shared_fields:
+            one_sided |= names - (a[key].keys() & b[key].keys())
+            names = a[key].keys() & b[key].keys()
+        for name in sorted(names):
             if name in ignore:
                 continue
             fields += 1
@@ -87,7 +98,7 @@ def compare(a: dict, b: dict, chunks: int | None = None, ignore=()) -> dict:
     return {"rows": len(keys), "fields": fields, "different": len(differences),
             "only_in_a": len([k for k in a if k not in b and (chunks is None or k[0] <= chunks)]),
             "only_in_b": len([k for k in b if k not in a and (chunks is None or k[0] <= chunks)]),
-            "differences": differences}
+            "fields_in_one_run": sorted(one_sided), "differences": differences}
 
 
 def main(argv=None) -> int:
@@ -97,6 +108,8 @@ def main(argv=None) -> int:
     parser.add_argument("--chunks", type=int, default=None,
                         help="compare evaluations 1..N only (default: all both runs have)")
     parser.add_argument("--ignore", nargs="*", default=[], metavar="FIELD")
+    parser.add_argument("--shared-fields", action="store_true",
+                        help="compare only the fields both runs log (newer code may log more)")
     parser.add_argument("--show", type=int, default=10, help="differences printed")
     parser.add_argument("--out", default=None)
     args = parser.parse_args(argv)
@@ -104,7 +117,7 @@ def main(argv=None) -> int:
         parser.error(f"--chunks={args.chunks} must be at least 1")
     try:
         result = compare(read_rows(args.run_a), read_rows(args.run_b), args.chunks,
-                         set(args.ignore))
+                         set(args.ignore), args.shared_fields)
         configs = config_differences(args.run_a, args.run_b)
     except (FileNotFoundError, ValueError) as err:
         parser.error(str(err))
@@ -120,7 +133,9 @@ def main(argv=None) -> int:
               + (f" up to {args.chunks}" if args.chunks else ""))
         verdict = 2
     elif result["different"] == 0:
-        print(f"the same numbers: {result['rows']} rows, {result['fields']} fields")
+        print(f"the same numbers: {result['rows']} rows, {result['fields']} fields"
+              + (f" (logged by one run only: {', '.join(result['fields_in_one_run'])})"
+                 if result["fields_in_one_run"] else ""))
         verdict = 0
     else:
         print(f"different: {result['different']} of {result['fields']} fields in "

@@ -38,6 +38,20 @@ def test_the_same_numbers_pass_and_a_changed_one_is_named(tmp_path, capsys):
     assert same_numbers.main([a, c, "--ignore", "critic_loss"]) == 0
 
 
+def test_a_field_only_newer_code_logs_differs_unless_shared_fields(tmp_path, capsys):
+    a = write(tmp_path / "a", ROWS)
+    newer = write(tmp_path / "newer", [{**r, "eval_reward_error": 0.5} for r in ROWS])
+    assert same_numbers.main([a, newer]) == 1
+    assert "different: 4 of 20 fields in 4 rows" in capsys.readouterr().out
+    assert same_numbers.main([a, newer, "--shared-fields"]) == 0
+    assert ("the same numbers: 4 rows, 16 fields (logged by one run only: eval_reward_error)"
+            in capsys.readouterr().out)
+    # A shared field that differs is still caught.
+    changed = [{**r, "eval_reward_error": 0.5} for r in ROWS]
+    changed[0]["eval_return"] = -9.7
+    assert same_numbers.main([a, write(tmp_path / "c", changed), "--shared-fields"]) == 1
+
+
 def test_a_shorter_run_is_compared_on_what_both_have_and_nothing_shared_is_said(tmp_path,
                                                                                capsys):
     a = write(tmp_path / "a", ROWS)
