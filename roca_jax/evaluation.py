@@ -89,16 +89,24 @@ Observe = Callable[[jax.Array, jax.Array, object, object], object]
 BatchPolicy = Callable[[jax.Array, object], jax.Array]
 
 
+#: ``step_stats(memory, action, reward, next_memory) -> {name: [E]}`` for one step of the
+#: batch: per-environment numbers summed over each episode's steps.
+StepStats = Callable[[object, jax.Array, jax.Array, object], dict]
+
+
 def run_encoded_episodes(env, params, observe: Observe, act: BatchPolicy, key: jax.Array,
                          num_episodes: int, max_steps: int | None = None,
-                         discount: float | None = None) -> dict[str, jax.Array]:
+                         discount: float | None = None,
+                         step_stats: StepStats | None = None) -> dict[str, jax.Array]:
     """:func:`run_episodes` for a policy that reads a batched, stateful encoding of the
     observations: ``memory = observe(k, obs, state, None)`` after the resets, then each step
     ``action = act(k, memory)``, step, ``memory = observe(k, obs, state, memory)``. Both see
     all ``num_episodes`` environments at once (one encoder call per step). Same outputs as
     :func:`run_episodes`; steps after an episode's end are ignored. Also ``first``, the
-    memory of the episodes' first observations, and with ``discount`` (gamma) the per-episode
-    ``discounted_return``, ``sum_t gamma^t r_t``."""
+    memory of the episodes' first observations, with ``discount`` (gamma) the per-episode
+    ``discounted_return``, ``sum_t gamma^t r_t``, and with ``step_stats`` the per-episode sums
+    of its numbers over the episode's steps, ``stats`` (a step's ``next_memory`` is the
+    observation that step ended in, the terminal one included)."""
     if max_steps is None:
         max_steps = int(params.max_steps)
     k_reset, k_first, k_run = jax.random.split(key, 3)
@@ -110,25 +118,36 @@ def run_encoded_episodes(env, params, observe: Observe, act: BatchPolicy, key: j
     gamma = 0.0 if discount is None else discount
 
     def body(carry, k):
-        memory, state, done, ret, length, success, disc, scale = carry
+        memory, state, done, ret, length, success, disc, scale, sums = carry
         k_act, k_env, k_obs = jax.random.split(k, 3)
         action = act(k_act, memory)
         obs, state, reward, terminated, truncated, info = step(
             jax.random.split(k_env, num_episodes), state, action, params
         )
-        memory = observe(k_obs, obs, state, memory)
+        previous, memory = memory, observe(k_obs, obs, state, memory)
         disc = disc + jnp.where(done, 0.0, scale * reward)
+        if step_stats is not None:
+            now = step_stats(previous, action, reward, memory)
+            sums = {name: sums[name] + jnp.where(done, 0.0, now[name]) for name in sums}
         done, ret, length, success = _tally((done, ret, length, success), reward,
                                             terminated, truncated, info)
-        return (memory, state, done, ret, length, success, disc, scale * gamma), None
+        return (memory, state, done, ret, length, success, disc, scale * gamma, sums), None
 
-    init = (first, state, *_no_tally(num_episodes), jnp.zeros(num_episodes), jnp.float32(1.0))
-    steps, (_, _, _, ret, length, success, disc, _) = _until_all_done(body, init, k_run,
-                                                                      max_steps)
+    sums = {}
+    if step_stats is not None:  # the names, from a trace of one step that is not run
+        zero = jnp.zeros(num_episodes)
+        shapes = jax.eval_shape(lambda m: step_stats(m, act(k_run, m), zero, m), first)
+        sums = {name: jnp.zeros(num_episodes) for name in shapes}
+    init = (first, state, *_no_tally(num_episodes), jnp.zeros(num_episodes), jnp.float32(1.0),
+            sums)
+    steps, (_, _, _, ret, length, success, disc, _, sums) = _until_all_done(body, init, k_run,
+                                                                            max_steps)
     out = {"return": ret, "length": length, "success": success, "steps": steps,
            "first": first}
     if discount is not None:
         out["discounted_return"] = disc
+    if step_stats is not None:
+        out["stats"] = sums
     return out
 
 

@@ -221,6 +221,40 @@ def _sample_continuous(models: Models, actor_params: Params, z: jax.Array, key: 
     return sample_tanh_gaussian(mean, log_std, key)
 
 
+def _sample_errors(models: Models, wm_params: Params, z, action_vec, reward, next_z):
+    """One world model's per-sample ``(||z + dz - z'||^2, (R(z, a) - r)^2)``, ``[batch...]``
+    each; the squared norm is summed over the K slots and D features (eq. 10)."""
+    predicted, predicted_next = predict(models, wm_params, z, action_vec)
+    return (jnp.sum(jnp.square(predicted_next - next_z), axis=(-2, -1)),
+            jnp.square(predicted - reward))
+
+
+def world_model_errors(
+    models: Models,
+    wm_params: Params,
+    z: jax.Array,
+    action_vec: jax.Array,
+    reward: jax.Array,
+    next_z: jax.Array,
+    shared_world_model: bool = True,
+) -> dict[str, jax.Array]:
+    """Per-sample terms of :func:`world_model_loss`, ``[batch...]`` each, in its metrics'
+    units: ``transition`` (``||z + dz - z'||^2``), ``reward`` (``(R(z, a) - r)^2``) and
+    ``transition_copy`` (``||z' - z||^2``, the error of predicting no change); with stacked
+    world models each is summed over the two. On transitions the policy makes now (not
+    replayed ones), they say whether the model is right where the actor steers it."""
+    if shared_world_model:
+        transition, reward_err = _sample_errors(models, wm_params, z, action_vec, reward, next_z)
+    else:
+        transition, reward_err = jax.tree_util.tree_map(
+            lambda x: jnp.sum(x, axis=0),
+            jax.vmap(_sample_errors, in_axes=(None, 0, None, None, None, None))(
+                models, wm_params, z, action_vec, reward, next_z))
+    change = jnp.asarray(next_z, jnp.float32) - jnp.asarray(z, jnp.float32)
+    copy = jnp.sum(jnp.square(change), axis=(-2, -1)) * (1 if shared_world_model else 2)
+    return {"transition": transition, "reward": reward_err, "transition_copy": copy}
+
+
 def world_model_loss(
     wm_params: Params,
     batch: Transition,
@@ -243,9 +277,10 @@ def world_model_loss(
     """
 
     def single(params):
-        predicted, next_z = predict(models, params, batch.obs, action_vector(models, batch.action))
-        transition = jnp.mean(jnp.sum(jnp.square(next_z - batch.next_obs), axis=(-2, -1)))
-        return transition, jnp.mean(jnp.square(predicted - batch.reward))
+        transition, reward = _sample_errors(models, params, batch.obs,
+                                            action_vector(models, batch.action), batch.reward,
+                                            batch.next_obs)
+        return jnp.mean(transition), jnp.mean(reward)
 
     transition, reward = (
         single(wm_params)

@@ -92,6 +92,7 @@ from roca_jax.losses import (
     init_params,
     make_models,
     temperature_loss,
+    world_model_errors,
     world_model_loss,
 )
 from roca_jax.masked import map_masked_rows
@@ -637,7 +638,7 @@ class Trainer:
 
     # ----------------------------------------------------------- training
     def episodes(self, actor_params, key, num_episodes: int, greedy, env_params=None,
-                 discount=None):
+                 discount=None, step_stats=None):
         """``num_episodes`` parallel episodes of the policy (per-episode ``return``,
         ``length``, ``success``), observed as in training: ground-truth vectors, or SLATE
         slots pre-initialised step to step from fresh slots at the start. ``greedy``: a bool
@@ -653,7 +654,7 @@ class Trainer:
                 return self.act(actor_params, obs, k, greedy=greedy)
 
             return run_encoded_episodes(self.env, env_params, frames, act_frames, key,
-                                        num_episodes, steps, discount)
+                                        num_episodes, steps, discount, step_stats)
         if not self.pixels:
             features = jax.vmap(self.env.object_features, in_axes=(0, None))
 
@@ -665,7 +666,7 @@ class Trainer:
                 return self.act(actor_params, z, k, greedy=greedy)
 
             return run_encoded_episodes(self.env, env_params, vectors, act_vectors, key,
-                                        num_episodes, steps, discount)
+                                        num_episodes, steps, discount, step_stats)
 
         slate = actor_params["slate"] if self.slate_online else None
 
@@ -677,7 +678,7 @@ class Trainer:
             return self.act(actor_params, slots, k, greedy=greedy)
 
         return run_encoded_episodes(self.env, env_params, observe, act, key, num_episodes,
-                                    steps, discount)
+                                    steps, discount, step_stats)
 
     def evaluate(self, actor_params, key, critic=None):
         """``eval_episodes`` episodes with the greedy policy (the actor's most probable action,
@@ -701,12 +702,24 @@ class Trainer:
         (discrete) or ``Q_CANDIDATES`` uniform random ones (continuous), and
         ``eval_q_greedy_gap``, how far the best of them is above the greedy action's Q. A
         spread near 0 is a critic that barely tells actions apart; a gap near 0 is an actor
-        at the critic's optimum."""
+        at the critic's optimum. And the world model's errors on the greedy episodes' own
+        transitions, per step, in the units of ``transition_loss``, ``reward_loss`` and
+        ``transition_copy_loss`` on replayed ones (:func:`world_model_errors`):
+        ``eval_transition_error``, ``eval_reward_error`` and ``eval_transition_copy_error``.
+        An error far above the replayed loss is a model that is wrong where the actor now
+        steers, which the critic then cannot see."""
         k_both, k_unseen = jax.random.split(key)
         n = self.config.eval_episodes
         q_start = critic is not None and self.algo in GNN_ALGOS and not self.raw_pixels
+        step_stats = None
+        if q_start:
+            def step_stats(z, action, reward, next_z):
+                return world_model_errors(self.models, critic[0], z,
+                                          action_vector(self.models, action), reward, next_z,
+                                          self.config.shared_world_model)
         both = self.episodes(actor_params, k_both, 2 * n, jnp.arange(2 * n) < n,
-                             discount=self.config.gamma if q_start else None)
+                             discount=self.config.gamma if q_start else None,
+                             step_stats=step_stats)
         ret, success = both["return"], both["success"]  # the first n greedy, then sampled
         metrics = {"eval_return": ret[:n].mean(), "eval_return_std": ret[:n].std(),
                    "eval_success": success[:n].mean(),
@@ -726,6 +739,10 @@ class Trainer:
                                     self.config.gamma, self.config.shared_world_model)
             metrics.update(q_action_spread(jnp.min(q, axis=0), jnp.min(q_all, axis=0)))
             metrics["eval_discounted_return"] = both["discounted_return"][:n].mean()
+            # Per step of the greedy episodes, in the units of the replayed world-model losses.
+            steps = jnp.maximum(jnp.sum(both["length"][:n]), 1)
+            for name, total in both["stats"].items():
+                metrics[f"eval_{name}_error"] = jnp.sum(total[:n]) / steps
         unseen = unseen_distractor_colors(self.env_params)
         if unseen is not None and self.config.unseen_eval_episodes > 0:
             params = self.env_params.replace(distractor_colors=unseen)

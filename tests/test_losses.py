@@ -21,6 +21,7 @@ from roca_jax.losses import (
     make_models,
     q_values,
     temperature_loss,
+    world_model_errors,
     world_model_loss,
 )
 from roca_jax.networks import sample_tanh_gaussian
@@ -191,6 +192,34 @@ def test_world_model_loss_closed_form(constant_discrete):
     # R = 0.5 against rewards (1, 0, -1, 0.5): (0.25 + 0.25 + 2.25 + 0) / 4.
     np.testing.assert_allclose(metrics["reward_loss"], 0.6875, rtol=1e-6)
     np.testing.assert_allclose(loss, 2.0 * 0.27 + 0.5 * 0.6875, rtol=1e-5)
+
+
+def test_world_model_errors_are_the_losses_per_sample(constant_discrete):
+    """The same closed form as above, sample by sample; their means are the loss's metrics,
+    and stacked copies of one model double each, as the loss's metrics do."""
+    batch, wm, *_ = constant_discrete
+    shift = jnp.array([[0.0, 0.0, 0.5], [0.0, 0.0, 0.5], [0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    batch = batch.replace(next_obs=batch.obs + shift[:, None, :])
+    errors_fn = _jit(world_model_errors, STATIC)
+
+    def errors_of(params, shared=True):
+        return errors_fn(models=DISCRETE, wm_params=params, z=batch.obs,
+                         action_vec=jax.nn.one_hot(batch.action, A), reward=batch.reward,
+                         next_z=batch.next_obs, shared_world_model=shared)
+
+    errors = errors_of(wm)
+    # dz = (0.1, -0.2, 0.3) per slot against the shifts: per slot 0.09, 0.09, 0.14 and 0.94
+    # (0.81 + 0.04 + 0.09), times K = 3 slots.
+    np.testing.assert_allclose(errors["transition"], [0.27, 0.27, 0.42, 2.82], rtol=1e-5)
+    np.testing.assert_allclose(errors["transition_copy"], [0.75, 0.75, 0.0, 3.0], rtol=1e-6)
+    np.testing.assert_allclose(errors["reward"], [0.25, 0.25, 2.25, 0.0], rtol=1e-6)
+    (_, metrics), _ = _wm(wm, batch, DISCRETE)
+    for name in ("transition", "reward", "transition_copy"):
+        np.testing.assert_allclose(np.mean(errors[name]), metrics[f"{name}_loss"], rtol=1e-5)
+    stacked = jax.tree_util.tree_map(lambda x: np.stack([x, x]), wm)
+    doubled = errors_of(stacked, shared=False)
+    for name, value in errors.items():
+        np.testing.assert_allclose(doubled[name], 2.0 * value, rtol=1e-5)
 
 
 def test_critic_loss_closed_form(constant_discrete):

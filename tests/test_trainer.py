@@ -319,6 +319,49 @@ def test_evaluation_reports_the_critics_start_value_beside_the_discounted_return
     assert 0 <= float(with_q["eval_q_greedy_gap"]) <= float(with_q["eval_q_spread"])
 
 
+def test_evaluation_reports_the_world_models_errors_on_the_greedy_episodes(trainer):
+    """``eval_*_error``: the world model's errors on the transitions the greedy episodes
+    made, per step. By hand: the same 2n episodes (greedy first, then sampled; the
+    evaluation's keys) stepped one at a time, each greedy episode's live steps scored with
+    the model's own prediction."""
+    from roca_jax.losses import predict
+
+    runner = jax.jit(trainer.init)(jax.random.key(5), trainer.config)
+    ts, key = runner.train, jax.random.key(6)
+    actor, n = trainer.policy_params(ts), trainer.config.eval_episodes
+    got = jax.jit(lambda a, c, k: trainer.evaluate(a, k, critic=c))(actor, (ts.wm, ts.values),
+                                                                    key)
+    env, params, models = trainer.env, trainer.env_params, trainer.models
+    k_reset, _, k_run = jax.random.split(jax.random.split(key)[0], 3)
+    _, state = jax.vmap(env.reset_env, in_axes=(0, None))(jax.random.split(k_reset, 2 * n),
+                                                          params)
+    step = jax.jit(jax.vmap(env.step_env, in_axes=(0, 0, 0, None)))
+    greedy, done = jnp.arange(2 * n) < n, np.zeros(2 * n, bool)
+    sums, steps = {"transition": 0.0, "reward": 0.0, "transition_copy": 0.0}, 0
+    for k in jax.random.split(k_run, int(params.max_steps)):
+        if done.all():
+            break
+        k_act, k_env, _ = jax.random.split(k, 3)
+        z = trainer.state_slots(state)
+        action = trainer.act(actor, z, k_act, greedy=greedy)
+        _, state, reward, term, trunc, _ = step(jax.random.split(k_env, 2 * n), state, action,
+                                                params)
+        next_z = trainer.state_slots(state)
+        r_hat, z_hat = predict(models, ts.wm, z, action_vector(models, action))
+        for i in np.flatnonzero(~done[:n]):
+            sums["transition"] += float(jnp.sum((z_hat[i] - next_z[i]) ** 2))
+            sums["reward"] += float((r_hat[i] - reward[i]) ** 2)
+            sums["transition_copy"] += float(jnp.sum((next_z[i] - z[i]) ** 2))
+            steps += 1
+        done |= np.asarray(term | trunc)
+    assert steps > n  # the episodes took more than one step each
+    for name, total in sums.items():
+        np.testing.assert_allclose(got[f"eval_{name}_error"], total / steps, rtol=1e-4,
+                                   err_msg=name)
+    # An untrained model misses both the moves and the rewards.
+    assert float(got["eval_transition_error"]) > 0 and float(got["eval_reward_error"]) > 0
+
+
 def test_q_action_spread_is_the_candidates_range_and_the_best_ones_lead():
     q_candidates = jnp.array([[0.1, 0.5, 0.3], [2.0, 2.0, 1.0]])
     got = q_action_spread(jnp.array([0.3, 2.5]), q_candidates)
