@@ -229,6 +229,13 @@ def _sample_errors(models: Models, wm_params: Params, z, action_vec, reward, nex
             jnp.square(predicted - reward))
 
 
+def _copy_errors(z, next_z):
+    """Per-sample ``||z' - z||^2`` over the K slots and D features, in float32: the
+    transition error of a model that predicts no change."""
+    change = jnp.asarray(next_z, jnp.float32) - jnp.asarray(z, jnp.float32)
+    return jnp.sum(jnp.square(change), axis=(-2, -1))
+
+
 def world_model_errors(
     models: Models,
     wm_params: Params,
@@ -250,8 +257,7 @@ def world_model_errors(
             lambda x: jnp.sum(x, axis=0),
             jax.vmap(_sample_errors, in_axes=(None, 0, None, None, None, None))(
                 models, wm_params, z, action_vec, reward, next_z))
-    change = jnp.asarray(next_z, jnp.float32) - jnp.asarray(z, jnp.float32)
-    copy = jnp.sum(jnp.square(change), axis=(-2, -1)) * (1 if shared_world_model else 2)
+    copy = _copy_errors(z, next_z) * (1 if shared_world_model else 2)
     return {"transition": transition, "reward": reward_err, "transition_copy": copy}
 
 
@@ -288,8 +294,7 @@ def world_model_loss(
         else jax.tree_util.tree_map(jnp.sum, jax.vmap(single)(wm_params))
     )
     loss = beta_t * transition + beta_r * reward
-    change = jnp.asarray(batch.next_obs, jnp.float32) - jnp.asarray(batch.obs, jnp.float32)
-    copy = jnp.mean(jnp.sum(jnp.square(change), axis=(-2, -1))) * (1 if shared_world_model else 2)
+    copy = jnp.mean(_copy_errors(batch.obs, batch.next_obs)) * (1 if shared_world_model else 2)
     return loss, {"transition_loss": transition, "reward_loss": reward,
                   "transition_copy_loss": jax.lax.stop_gradient(copy)}
 
