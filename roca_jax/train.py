@@ -314,21 +314,23 @@ def main(argv=None) -> dict:
             config = build_config(args, error)
             num_seeds, first_seed = args.seeds, 0 if args.seed is None else args.seed
             sweep = parse_sweep(args.sweep, TrainConfig, error)
-        # Everything checkable is checked before a SLATE is looked for (or pre-trained).
+        # Everything checkable is checked before a SLATE is looked for (or pre-trained), and
+        # before the run folder is claimed: --overwrite empties it, so a bad sweep value found
+        # after that would cost the old run.
         config, env, env_params = prepare(config)
+        if config.algo == "ocrl" and sweep:
+            error("--sweep is not supported with --algo ocrl")
+        member_configs, member_seeds, points = sweep_members(config, sweep, num_seeds,
+                                                             first_seed)
         run_dir = args.run_dir or default_run_dir(config, run_preset_tag(args), num_seeds)
         if not args.resume:
             claim_run_dir(run_dir, args.overwrite, RUN_FILES, error)
         if config.algo == "ocrl":
             from roca_jax import ocrl_cli
 
-            if sweep:
-                error("--sweep is not supported with --algo ocrl")
             return ocrl_cli.run(args, config, env, env_params, num_seeds, first_seed,
                                 slate_dir, run_dir, error,
                                 saved if args.resume else None, t_start=t_start)
-        member_configs, member_seeds, points = sweep_members(config, sweep, num_seeds,
-                                                             first_seed)
         encoder = None
         if config.obs_mode == "slots":
             if slate_dir is None:

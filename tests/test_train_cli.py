@@ -114,6 +114,20 @@ def test_a_fresh_run_refuses_a_folder_holding_a_run_and_overwrite_starts_it_afre
     assert [x["eval_return"] for x in rows(old)] == [x["eval_return"] for x in rows(path)]
 
 
+def test_a_bad_sweep_value_with_overwrite_leaves_the_old_run_as_it_was(tmp_path, capsys):
+    """Every grid point is checked before the folder is claimed: --overwrite empties it."""
+    old = tmp_path / "old"
+    (old / "checkpoints" / "3").mkdir(parents=True)
+    (old / "config.json").write_text("{}")
+    with pytest.raises(SystemExit) as stop:
+        main(["--preset", "quick", "--run-dir", str(old), "--overwrite",
+              "--sweep", "gamma=0.9,1.5"])
+    assert stop.value.code == 2
+    assert re.search(r"gamma=1.5 must lie in \(0, 1\]", capsys.readouterr().err)
+    assert sorted(os.listdir(old)) == ["checkpoints", "config.json"]
+    assert os.listdir(old / "checkpoints") == ["3"]
+
+
 def test_non_finite_losses_stop_the_run_naming_the_loss_and_step(tmp_path, capsys):
     with pytest.raises(SystemExit) as stop:
         run(tmp_path, "nan", "--set", "init_alpha=1e38", "--set", "beta_reward=1e38")
@@ -146,7 +160,8 @@ def test_non_finite_losses_stop_the_run_naming_the_loss_and_step(tmp_path, capsy
       "--set obs_mode=slots contradicts --obs state"),
      (["--set", "algo=sac_slate"], "give the agent with --algo, not --set algo")],
 )
-def test_bad_arguments_give_a_clear_error(args, message, capsys):
+def test_bad_arguments_give_a_clear_error(args, message, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # the default run folder is under ./runs: not a quick start's
     with pytest.raises(SystemExit) as stop:
         main(["--preset", "quick", *args])
     assert stop.value.code == 2
