@@ -57,21 +57,27 @@ class MLP(nn.Module):
                     x
                 )
             x = nn.relu(x)
+        # The last layer's product comes out in float32 whatever ``dtype`` is: rounded to
+        # bfloat16, a value near 0.9 could only move in steps of 2^-8 = 0.0039, about the
+        # spread of Object Reaching's Q over actions (0.01-0.03) and above the greedy
+        # action's gap to the best of 32 (0.002-0.009; session 37). A bf16 product cast to
+        # float32 afterwards is rounded or not at XLA's choice (xla_allow_excess_precision);
+        # this asks for float32 in the program itself.
         if reduce is None:
-            x = nn.Dense(self.out_dim, dtype=self.dtype, param_dtype=self.param_dtype,
-                         name="out")(x)
+            count = jnp.float32(1)
         else:
             x, count = reduce(x.astype(jnp.float32))
-            x = PooledDense(self.out_dim, dtype=self.dtype, param_dtype=self.param_dtype,
-                            name="out")(x, count)
-        return x.astype(jnp.float32)
+        x = PooledDense(self.out_dim, dtype=self.dtype, param_dtype=self.param_dtype,
+                        name="out")(x, count)
+        return x
 
 
 class PooledDense(nn.Module):
     """``x W + count b``: a Dense (the same ``kernel [F, out]`` and ``bias [out]``, initialised
     as ``nn.Dense`` initialises them) applied to a sum of ``count`` rows, so that it equals
-    the sum of the Dense of each row. ``x: [..., F]``, ``count: [..., 1]`` or a scalar ->
-    ``[..., out]``."""
+    the sum of the Dense of each row (``count`` 1: a Dense). ``x: [..., F]``, ``count:
+    [..., 1]`` or a scalar -> ``[..., out]`` in float32: with ``dtype`` bfloat16 the product
+    takes bfloat16 operands and accumulates and returns float32, unrounded."""
 
     features: int
     dtype: Dtype | None = None
@@ -84,8 +90,9 @@ class PooledDense(nn.Module):
         bias = self.param("bias", nn.initializers.zeros_init(), (self.features,),
                           self.param_dtype)
         x, kernel = nn.dtypes.promote_dtype(x, kernel, dtype=self.dtype)
-        y = jax.lax.dot_general(x, kernel, (((x.ndim - 1,), (0,)), ((), ())))
-        return y.astype(jnp.float32) + count.astype(jnp.float32) * bias.astype(jnp.float32)
+        y = jax.lax.dot_general(x, kernel, (((x.ndim - 1,), (0,)), ((), ())),
+                                preferred_element_type=jnp.float32)
+        return y + jnp.asarray(count, jnp.float32) * bias.astype(jnp.float32)
 
 
 def offdiagonal_pairs(num_slots: int) -> tuple[np.ndarray, np.ndarray]:

@@ -312,6 +312,44 @@ def test_bfloat16_matmuls_stay_close_to_float32(inputs):
     assert float(jnp.abs(fast_delta - delta).max()) > 0  # bf16 really was used
 
 
+def test_bfloat16_models_return_unrounded_float32(inputs):
+    # With bf16 matmuls the last layer still accumulates and returns float32: a value head
+    # rounded to bf16 moves in steps of 2^-8 near 0.9, as large as the spread of Q over
+    # actions that the actor follows (session 37). Rounded, every output would equal its
+    # own bf16 rounding; unrounded, (almost) none does. Compiled without XLA's licence to
+    # skip roundings (xla_allow_excess_precision, on by default, under which the CPU kept
+    # float32 even when the program asked for bf16 outputs): the program's own precision.
+    z, action = inputs
+    strict = {"xla_allow_excess_precision": False}
+    rng = np.random.default_rng(3)
+    many = jnp.asarray(rng.normal(size=(64, K, D)), jnp.float32)
+    for model, args in (
+        (ValueModel(**POOLED, dtype=jnp.bfloat16), (many,)),
+        (RewardModel(**POOLED, dtype=jnp.bfloat16), (many, action[:1])),
+        (MLP([8], 3, dtype=jnp.bfloat16), (many.reshape(64, K * D),)),
+    ):
+        out = jax.jit(model.apply, compiler_options=strict)(_init(model, *args), *args)
+        assert out.dtype == jnp.float32
+        on_grid = out == out.astype(jnp.bfloat16).astype(jnp.float32)
+        assert float(on_grid.mean()) < 0.1, (type(model).__name__, float(on_grid.mean()))
+
+
+def test_mlp_output_layer_is_a_dense_layer():
+    # The output layer is PooledDense with count 1 (for the float32 accumulation above); its
+    # parameters and, in float32, its numbers are those of nn.Dense, so checkpoints written
+    # before the change load and give the same outputs.
+    import flax.linen as nn
+
+    x = jnp.asarray(np.random.default_rng(4).normal(size=(5, 7)), jnp.float32)
+    mlp = MLP([6], 4, layer_norm=False)
+    params = _init(mlp, x)
+    hidden = params["params"]["hidden_0"]
+    out = params["params"]["out"]
+    expected = nn.Dense(4).apply({"params": out},
+                                 nn.relu(nn.Dense(6).apply({"params": hidden}, x)))
+    np.testing.assert_array_equal(_apply(mlp)(params, x), expected)
+
+
 def test_mlp_layers_and_layer_norm_switch():
     x = jnp.zeros((2, 3, 4))
     params = jax.eval_shape(MLP([8, 8], 5).init, jax.random.key(0), x)["params"]
