@@ -5,6 +5,9 @@
 # (LIMIT seconds, default 570):
 #   BENCH=1   issue 2 on an H100 only: check_render_gpu and bench_envs (BENCH_SIZES,
 #             GYM_SIZES, REPEATS shorten it)
+#   BF16CHECK=0 whether this card rounds a bf16 matmul's output that the program casts to
+#             float32, as every model's last layer did before commit b39355a
+#             (experiments.check_bf16_rounding; seconds): back as check_bf16_rounding.json
 #   DET=1     determinism: two 400-step paper-size SLATE runs, metrics compared
 #   OR=1      Object Reaching SLATE, paper sizes, 20k-step short schedule (carry .whl_mujoco;
 #             resumes on a warm machine)
@@ -84,6 +87,10 @@ if grep -q H100 $OUT/card.txt && [ "${BENCH:-1}" = 1 ]; then
   timeout 90 python3 -m experiments.check_render_gpu 2>&1 | tee $OUT/check_render_gpu.txt
   st bench_envs
   timeout 260 python3 -m experiments.bench_envs --sizes ${BENCH_SIZES:-1 16 1024 16384 65536 262144} --gym-sizes ${GYM_SIZES:-16 1024} --target-steps 5e7 --repeats ${REPEATS:-3} --out $OUT/bench_envs_gpu.json 2>&1 | tail -40 | tee $OUT/bench_envs.txt
+fi
+if [ "${BF16CHECK:-0}" = 1 ]; then
+  st "check_bf16_rounding"
+  timeout 120 python3 -m experiments.check_bf16_rounding --out $OUT/check_bf16_rounding.json 2>&1 | tail -24
 fi
 if [ "${DET:-1}" = 1 ]; then
 for r in det_a det_b; do
