@@ -16,8 +16,10 @@ float32 after a rounded product, which shifts the grid by a constant without ref
 """
 
 import argparse
+import datetime
 import json
 import platform
+import sys
 
 import flax.linen as nn
 import jax
@@ -83,6 +85,9 @@ def main(argv=None) -> dict:
     device = jax.devices()[0]
     report = {
         "benchmark": "check_bf16_rounding",
+        "command": " ".join(["python -m experiments.check_bf16_rounding",
+                             *(sys.argv[1:] if argv is None else argv)]),
+        "date": datetime.date.today().isoformat(),
         "device": getattr(device, "device_kind", str(device)),
         "platform": device.platform,
         "jax": jax.__version__,
