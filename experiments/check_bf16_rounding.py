@@ -3,7 +3,8 @@
 Until commit b39355a every model's last layer was ``nn.Dense(dtype=bfloat16)`` followed by
 ``.astype(float32)`` in bf16 runs. Rounded to bf16, a value near 0.9 moves in steps of 2^-8
 (0.0039), about the spread of Object Reaching's Q over actions. XLA may skip that rounding
-(``xla_allow_excess_precision``, on by default): the development CPU does. This measures,
+(``xla_allow_excess_precision``, on by default); the development CPU skips it in some
+programs and not in others (``experiments/results/check_bf16_rounding_cpu.json``). This measures,
 on the default backend and with the default flags, the share of such outputs that equal
 their own bf16 rounding (1.0: rounded; near 0: kept in float32), for that old layer and for
 the current ``MLP`` (whose last layer asks for float32), at the paper's head width, in a

@@ -317,9 +317,10 @@ def test_bfloat16_models_return_unrounded_float32(inputs):
     # rounded to bf16 moves in steps of 2^-8 near 0.9, as large as the spread of Q over
     # actions that the actor follows (session 37). Rounded, every output would equal its
     # own bf16 rounding; unrounded, (almost) none does. Compiled without XLA's licence to
-    # skip roundings (xla_allow_excess_precision, on by default, under which the CPU kept
-    # float32 even when the program asked for bf16 outputs): the program's own precision.
-    z, action = inputs
+    # skip roundings (xla_allow_excess_precision, on by default, under which XLA may add the
+    # bias in float32 after a rounded product and so move the output off the grid): the
+    # program's own precision.
+    _, action = inputs
     strict = {"xla_allow_excess_precision": False}
     rng = np.random.default_rng(3)
     many = jnp.asarray(rng.normal(size=(64, K, D)), jnp.float32)
