@@ -40,7 +40,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from roca_jax.cli import finite_or_none, read_run_config, sweep_members
+from roca_jax.cli import finite_or_none, read_run_config
 from roca_jax.config import TrainConfig
 
 LAST = 20  # the closing window, in steps
@@ -117,7 +117,8 @@ def summarise(records: dict[str, np.ndarray], threshold: float) -> dict:
         motion[e] = np.abs(np.diff(qpos[window, e], axis=0)).mean() if last[e] > lo else 0.0
         change[e] = np.abs(np.diff(action[window, e], axis=0)).mean() if last[e] > lo else 0.0
         saturated[e] = (np.abs(action[: int(length[e]), e]) > 0.98).mean()
-    others = np.where(np.arange(4)[None, :] == target[:, None], np.inf, 1.0)  # [n, 4]
+    cubes = records["distance"].shape[-1]
+    others = np.where(np.arange(cubes)[None, :] == target[:, None], np.inf, 1.0)  # [n, cubes]
     d_distractor = (records["distance"] * others[None]).min(axis=-1)  # [T, n], nearest one
     per_episode = {
         "target_distance_min": masked.min(axis=0),
@@ -161,9 +162,8 @@ def main(argv=None) -> dict:
         error(f"--episodes={args.episodes} must be at least 1")
     if not os.path.exists(os.path.join(args.run_dir, "config.json")):
         error(f"--run-dir {args.run_dir!r} is not a training run: it has no config.json")
-    from roca_jax.evaluate import load_policies, slate_folder
-    from roca_jax.slate import SlateEncoder
-    from roca_jax.trainer import make_train, prepare
+    from roca_jax.evaluate import restore_run, slate_folder
+    from roca_jax.trainer import prepare
 
     try:
         saved = read_run_config(args.run_dir)
@@ -174,13 +174,9 @@ def main(argv=None) -> dict:
             error(f"ALGO {config.algo} with obs {config.obs_mode}: this replays the slot and "
                   "object-vector ALGOs (not ocrl or the raw-pixel ones)")
         config, env, env_params = prepare(config)
-        slate_dir = slate_folder(saved, config, None)
-        encoder = None if slate_dir is None else SlateEncoder.from_run_dir(slate_dir)
-        trainer = make_train(config, encoder=encoder, env=(env, env_params))
-        member_configs, member_seeds, points = sweep_members(
-            trainer.config, saved.get("sweep", {}), int(saved.get("seeds", 1)),
-            int(saved.get("first_seed", 0)))
-        policies, step = load_policies(trainer, args.run_dir, member_configs, args.checkpoint)
+        trainer, policies, step, member_seeds, points = restore_run(
+            saved, config, env, env_params, slate_folder(saved, config, None), args.run_dir,
+            args.checkpoint)
     except (ValueError, FileNotFoundError) as err:
         error(str(err))
     members = len(member_seeds)

@@ -91,6 +91,24 @@ def load_policies(trainer, run_dir: str, member_configs: list, from_checkpoint: 
     return ckpt.restore(trainer.policy_params(runner.train)), ckpt.latest_step()
 
 
+def restore_run(saved: dict, config: TrainConfig, env, env_params, slate_dir: str | None,
+                run_dir: str, from_checkpoint: bool):
+    """For a run of the SAC-family ALGOs: ``(trainer, stacked policies, step, seeds,
+    points)``, the trainer rebuilt from ``config`` (a :func:`roca_jax.trainer.prepare`-d one)
+    with the frozen SLATE of ``slate_dir`` (None: no encoder), and its members' policies
+    restored as :func:`load_policies` does."""
+    from roca_jax.slate import SlateEncoder
+    from roca_jax.trainer import make_train
+
+    encoder = None if slate_dir is None else SlateEncoder.from_run_dir(slate_dir)
+    trainer = make_train(config, encoder=encoder, env=(env, env_params))
+    member_configs, member_seeds, points = sweep_members(
+        trainer.config, saved.get("sweep", {}), int(saved.get("seeds", 1)),
+        int(saved.get("first_seed", 0)))
+    policies, step = load_policies(trainer, run_dir, member_configs, from_checkpoint)
+    return trainer, policies, step, member_seeds, points
+
+
 def saved_checkpoints(run_dir: str, from_checkpoint: bool) -> Checkpointer:
     """The run's training checkpoints (``from_checkpoint``) or its saved policies, or
     ``FileNotFoundError`` saying which is missing and what to do instead."""
@@ -139,8 +157,7 @@ def main(argv=None) -> dict:
                   f"{1 if name == 'episodes' else 0}")
     if not os.path.exists(os.path.join(args.run_dir, "config.json")):
         error(f"--run-dir {args.run_dir!r} is not a training run: it has no config.json")
-    from roca_jax.slate import SlateEncoder
-    from roca_jax.trainer import make_train, prepare
+    from roca_jax.trainer import prepare
 
     try:
         saved = read_run_config(args.run_dir)
@@ -156,14 +173,9 @@ def main(argv=None) -> dict:
             evaluate, policies, step, member_seeds, points = ppo_setup(
                 saved, config, env, env_params, slate_dir, args.run_dir, args.checkpoint)
         else:
-            encoder = None if slate_dir is None else SlateEncoder.from_run_dir(slate_dir)
-            trainer = make_train(config, encoder=encoder, env=(env, env_params))
+            trainer, policies, step, member_seeds, points = restore_run(
+                saved, config, env, env_params, slate_dir, args.run_dir, args.checkpoint)
             config = trainer.config
-            member_configs, member_seeds, points = sweep_members(
-                config, saved.get("sweep", {}), int(saved.get("seeds", 1)),
-                int(saved.get("first_seed", 0)))
-            policies, step = load_policies(trainer, args.run_dir, member_configs,
-                                           args.checkpoint)
             evaluate = trainer.evaluate
     except (ValueError, FileNotFoundError) as err:
         error(str(err))
