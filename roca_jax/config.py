@@ -76,6 +76,11 @@ ALGOS_NOT_WIRED: dict[str, str] = {}
 #: ``"pixels"``: the replay buffer holds the uint8 frames).
 PIXEL_ALGOS = ("sac_cnn", "roca_cswm")
 
+#: ALGOs whose critic can take the continue predictor (``continue_model=True``): ROCA's GNN
+#: world model trained by :func:`roca_jax.losses.world_model_loss`.
+CONTINUE_MODEL_ALGOS = ("roca", "roca_no_tuning", "roca_no_action_edge", "roca_no_action_node",
+                        "roca_slate_online")
+
 #: Fields an ALGO fixes: ``validate`` sets them where the config holds the field's default and
 #: refuses a different value.
 ALGO_FIXED: dict[str, dict] = {
@@ -184,6 +189,11 @@ class TrainConfig:
     #: paper does not say which it used; False bounds what living on is worth to a policy
     #: whose entropy bonus outweighs the step reward (experiments/results/NOTES.md).
     bootstrap_truncation: bool = static(True)
+    #: True: the world model has the continue predictor of the paper's appendix ("Continue
+    #: Predictor", one of its MLP heads; not in the main text's eq. 9 or 10), and the critic is
+    #: Q = R + gamma c(z, a) V(z + dz), c trained by binary cross-entropy against 1 - d
+    #: (``beta_continue``). False (default): eq. 9 as written. ROCA's GNN algos only.
+    continue_model: bool = static(False)
     # ------------------------------------------------------------- vmappable
     gamma: float = 0.99
     tau: float = 0.005
@@ -208,6 +218,8 @@ class TrainConfig:
     entropy_backup: float = 1.0
     beta_transition: float = 1.0
     beta_reward: float = 1.0
+    #: Weight of the continue predictor's cross-entropy in J_WM (``continue_model=True``).
+    beta_continue: float = 1.0
     #: ROCA-CSWM: the contrastive hinge's margin and weight (the paper's 0.025 and 1; its
     #: margin grid was 5, 1, 0.5, 0.025, 0.01). Vmappable, so a margin sweep is one program.
     cswm_margin: float = 0.025
@@ -319,6 +331,10 @@ class TrainConfig:
                              f"encoder trained online ({', '.join(PIXEL_ALGOS)}); algo="
                              f"{self.algo!r} reads 'state' or 'slots'")
         out = self.replace(**fixes) if fixes else self
+        if out.continue_model and out.algo not in CONTINUE_MODEL_ALGOS:
+            raise ValueError(f"continue_model=True is for the ALGOs with ROCA's GNN world "
+                             f"model ({', '.join(CONTINUE_MODEL_ALGOS)}); algo={out.algo!r} "
+                             "has none")
         if out.obs_mode == "pixels" and out.store_frames:
             raise ValueError("store_frames=True with obs_mode='pixels': the buffer already "
                              "holds the frames as the observations")

@@ -5,7 +5,8 @@ Every loss is a pure function of explicit arguments and returns ``(loss, metrics
 Parameter layout. Parameters are Flax variable dicts as ``Module.init`` returns them
 (``{"params": ...}``); :func:`init_params` builds all of them.
 
-- ``wm_params = {"transition": ..., "reward": ...}``;
+- ``wm_params = {"transition": ..., "reward": ...}``, plus ``"continue"`` when the models have
+  a continue predictor (:func:`make_models` ``continue_model=True``);
 - ``value_params``: the two critics' value models (double Q), stacked along a leading axis of
   size 2 and applied with ``jax.vmap``; the target value params have the same layout;
 - ``shared_world_model=True`` (the paper's text, default): one world model, unstacked, serves
@@ -63,6 +64,10 @@ class Models:
     actor: DiscreteActor | ContinuousActor
     discrete: bool
     action_size: int
+    #: The continue predictor of the paper's appendix, or None (the main text's eq. 9): a
+    #: network of the reward model's shape whose output is the logit of c(z, a), the
+    #: probability that the episode goes on after a; then Q = R + gamma c V(z + dz).
+    continuation: RewardModel | None = None
 
 
 def make_models(
@@ -76,12 +81,20 @@ def make_models(
     action_in_edges: bool = True,
     action_in_nodes: bool = True,
     dtype: Any = None,
+    continue_model: bool = False,
 ) -> Models:
     """Models with the paper's sizes by default; ``action_in_*`` are the ablation switches of
-    the action-conditioned world model (transition and reward)."""
-    return assemble_models(discrete, action_size,
-                           dict(hidden=hidden, num_layers=num_layers, dtype=dtype),
-                           embed_dim, head_hidden, action_in_edges, action_in_nodes)
+    the action-conditioned world model (transition, reward and continue predictor);
+    ``continue_model`` adds the continue predictor (:attr:`Models.continuation`)."""
+    models = assemble_models(discrete, action_size,
+                             dict(hidden=hidden, num_layers=num_layers, dtype=dtype),
+                             embed_dim, head_hidden, action_in_edges, action_in_nodes)
+    if not continue_model:
+        return models
+    return dataclasses.replace(models, continuation=RewardModel(
+        hidden=hidden, num_layers=num_layers, dtype=dtype, embed_dim=embed_dim,
+        head_hidden=head_hidden, action_in_edges=action_in_edges,
+        action_in_nodes=action_in_nodes))
 
 
 #: The module classes of :func:`assemble_models`: transition, reward, value, discrete actor,
@@ -117,6 +130,11 @@ def action_vector(models: Models, action: jax.Array) -> jax.Array:
     return action.astype(jnp.float32)
 
 
+#: What :func:`init_params` folds into the world model's key for the continue predictor's
+#: ("cont" in ASCII).
+CONTINUE_KEY_DATA = 0x636F6E74
+
+
 def init_params(
     models: Models, key: jax.Array, obs: jax.Array, shared_world_model: bool = True
 ) -> tuple[Params, Params, Params]:
@@ -130,10 +148,16 @@ def init_params(
 
     def init_wm(k):
         k_t, k_r = jax.random.split(k)
-        return {
+        wm = {
             "transition": models.transition.init(k_t, obs, action),
             "reward": models.reward.init(k_r, obs, action),
         }
+        if models.continuation is not None:
+            # Its own key, folded in, so that the other networks start as they do without
+            # it. Not 1: fold_in(k, i) equals split(k)[i] for small i, the reward model's key.
+            k_c = jax.random.fold_in(k, CONTINUE_KEY_DATA)
+            wm["continue"] = models.continuation.init(k_c, obs, action)
+        return wm
 
     wm_params = (
         init_wm(k_wm) if shared_world_model else jax.vmap(init_wm)(jax.random.split(k_wm, 2))
@@ -151,6 +175,22 @@ def predict(
     return reward, next_z
 
 
+def continue_logit(models: Models, wm_params: Params, z: jax.Array,
+                   action_vec: jax.Array) -> jax.Array:
+    """The continue predictor's logit of c(z, a) ``[..]``, in float32; one world model,
+    unstacked. Only for models with a continue predictor."""
+    return models.continuation.apply(wm_params["continue"], z, action_vec).astype(jnp.float32)
+
+
+def _discount(models: Models, wm_params: Params, z: jax.Array, action_vec: jax.Array,
+              gamma: float):
+    """``gamma`` times the predicted probability of going on, ``gamma c(z, a)``, or ``gamma``
+    alone for models without a continue predictor."""
+    if models.continuation is None:
+        return gamma
+    return gamma * jax.nn.sigmoid(continue_logit(models, wm_params, z, action_vec))
+
+
 def q_values(
     models: Models,
     wm_params: Params,
@@ -159,12 +199,14 @@ def q_values(
     action_vec: jax.Array,
     gamma: float,
 ) -> jax.Array:
-    """One critic, ``Q(z, a) = R(z, a) + gamma * V(z + dz(z, a))`` (eq. 9).
+    """One critic, ``Q(z, a) = R(z, a) + gamma * V(z + dz(z, a))`` (eq. 9), or with a continue
+    predictor ``R + gamma c(z, a) V(z + dz)``.
 
     Unstacked params; batch dims of ``z: [.., K, D]`` and ``action_vec: [.., A]`` broadcast.
     """
     reward, next_z = predict(models, wm_params, z, action_vec)
-    return reward + gamma * models.value.apply(value_params, next_z)
+    discount = _discount(models, wm_params, z, action_vec, gamma)
+    return reward + discount * models.value.apply(value_params, next_z)
 
 
 def double_q_values(
@@ -186,7 +228,7 @@ def double_q_values(
         )
     reward, next_z = predict(models, wm_params, z, action_vec)
     values = jax.vmap(models.value.apply, in_axes=(0, None))(value_params, next_z)
-    return reward + gamma * values
+    return reward + _discount(models, wm_params, z, action_vec, gamma) * values
 
 
 def _double_q_all_actions(
@@ -268,8 +310,14 @@ def world_model_loss(
     beta_t: float = 1.0,
     beta_r: float = 1.0,
     shared_world_model: bool = True,
+    *,
+    beta_c: float | jax.Array = 1.0,
 ) -> tuple[jax.Array, Metrics]:
     """``J_WM = E[beta_T ||z + dz - z'||^2 + beta_R (R(z, a) - r)^2]`` (eq. 10).
+
+    With a continue predictor, ``+ beta_C BCE(c(z, a), 1 - d)``: the binary cross-entropy of
+    its logit against "the episode went on" (``d`` = ``batch.terminated``; a step cut by the
+    time limit went on), metric ``continue_loss``.
 
     The transition term is the squared Euclidean norm of eq. 10, i.e. summed over the K slots
     and D features, then averaged over the batch; the reward term is averaged over the batch.
@@ -282,21 +330,34 @@ def world_model_loss(
     predicts (1: none of it). It does not enter the loss.
     """
 
-    def single(params):
-        transition, reward = _sample_errors(models, params, batch.obs,
-                                            action_vector(models, batch.action), batch.reward,
-                                            batch.next_obs)
-        return jnp.mean(transition), jnp.mean(reward)
+    action_vec = action_vector(models, batch.action)
 
-    transition, reward = (
+    def single(params):
+        transition, reward = _sample_errors(models, params, batch.obs, action_vec,
+                                            batch.reward, batch.next_obs)
+        terms = {"transition_loss": jnp.mean(transition), "reward_loss": jnp.mean(reward)}
+        if models.continuation is not None:
+            logit = continue_logit(models, params, batch.obs, action_vec)
+            terms["continue_loss"] = jnp.mean(
+                binary_cross_entropy(logit, 1.0 - batch.terminated))
+        return terms
+
+    terms = (
         single(wm_params)
         if shared_world_model
         else jax.tree_util.tree_map(jnp.sum, jax.vmap(single)(wm_params))
     )
-    loss = beta_t * transition + beta_r * reward
+    loss = beta_t * terms["transition_loss"] + beta_r * terms["reward_loss"]
+    if "continue_loss" in terms:
+        loss = loss + beta_c * terms["continue_loss"]
     copy = jnp.mean(_copy_errors(batch.obs, batch.next_obs)) * (1 if shared_world_model else 2)
-    return loss, {"transition_loss": transition, "reward_loss": reward,
-                  "transition_copy_loss": jax.lax.stop_gradient(copy)}
+    return loss, {**terms, "transition_copy_loss": jax.lax.stop_gradient(copy)}
+
+
+def binary_cross_entropy(logit: jax.Array, label: jax.Array) -> jax.Array:
+    """Elementwise ``-[y log sigmoid(x) + (1 - y) log(1 - sigmoid(x))]``, computed stably as
+    ``max(x, 0) - x y + log(1 + exp(-|x|))``."""
+    return jnp.maximum(logit, 0.0) - logit * label + jnp.log1p(jnp.exp(-jnp.abs(logit)))
 
 
 def soft_bellman_target(

@@ -410,6 +410,8 @@ class Trainer:
             batch = enc_lib.cswm_slots_batch(self.pixel_encoder, wm_all, extra, batch)
             wm = {"transition": wm_all["transition"], "reward": wm_all["reward"]}
         else:
+            if config.continue_model:
+                wm_loss_fn = functools.partial(wm_loss_fn, beta_c=config.beta_continue)
             wm_all, opt_wm, wm_metrics = _adam_step(
                 wm_loss_fn, ts.wm, ts.opt_wm, batch, m, config.beta_transition,
                 config.beta_reward, shared)
@@ -839,7 +841,7 @@ def make_algo_models(config: TrainConfig, discrete: bool, action_size: int):
                dtype=dtype)
     mlp = dict(hidden=config.hidden, num_layers=config.num_layers, dtype=dtype)
     if algo in GNN_ALGOS:
-        return make_models(discrete, action_size, **gnn)
+        return make_models(discrete, action_size, continue_model=config.continue_model, **gnn)
     if algo in ("roca_sparse_gnn", "roca_sparse_srics"):
         return sparse.make_sparse_models(discrete, action_size,
                                          sparsity=algo.removeprefix("roca_sparse_"), **gnn)
