@@ -89,12 +89,9 @@ def make_models(
     models = assemble_models(discrete, action_size,
                              dict(hidden=hidden, num_layers=num_layers, dtype=dtype),
                              embed_dim, head_hidden, action_in_edges, action_in_nodes)
-    if not continue_model:
-        return models
-    return dataclasses.replace(models, continuation=RewardModel(
-        hidden=hidden, num_layers=num_layers, dtype=dtype, embed_dim=embed_dim,
-        head_hidden=head_hidden, action_in_edges=action_in_edges,
-        action_in_nodes=action_in_nodes))
+    # The reward model's own definition: Flax modules hold no parameters, so the continue
+    # predictor is a second network of that shape with params of its own (init_params).
+    return dataclasses.replace(models, continuation=models.reward) if continue_model else models
 
 
 #: The module classes of :func:`assemble_models`: transition, reward, value, discrete actor,

@@ -19,3 +19,14 @@ def draw_params(shapes, seed: int = 0, noise: float = 0.1):
         return jnp.asarray((name == "scale") + noise * rng.normal(size=leaf.shape), leaf.dtype)
 
     return jax.tree_util.tree_map_with_path(draw, shapes)
+
+
+def constant_output(variables, path, bias):
+    """Copy of ``variables`` whose Dense at ``path`` outputs ``bias`` whatever its input (its
+    kernel zeroed), for closed-form checks of a network's downstream maths."""
+    if not path:
+        return {
+            "kernel": np.zeros(variables["kernel"].shape, np.float32),
+            "bias": np.broadcast_to(np.asarray(bias, np.float32), variables["bias"].shape),
+        }
+    return {**variables, path[0]: constant_output(variables[path[0]], path[1:], bias)}

@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from numpy_params import draw_params
+from numpy_params import constant_output, draw_params
 
 import envs
 from roca_jax.config import make_config
@@ -43,14 +43,6 @@ def _jit(fn, static=()):
     return jax.jit(fn, static_argnames=static, compiler_options=FAST_COMPILE)
 
 
-def _constant_output(variables, path, bias):
-    if not path:
-        return {"kernel": np.zeros(variables["kernel"].shape, np.float32),
-                "bias": np.broadcast_to(np.asarray(bias, np.float32),
-                                        variables["bias"].shape)}
-    return {**variables, path[0]: _constant_output(variables[path[0]], path[1:], bias)}
-
-
 def _batch(terminated=(0.0, 1.0, 0.0, 0.0)):
     rng = np.random.default_rng(0)
     obs = rng.normal(size=(B, K, D))
@@ -69,10 +61,10 @@ def constant():
     batch = _batch()
     shapes = jax.eval_shape(lambda k: init_params(WITH_C, k, batch.obs), jax.random.key(0))
     wm, value, _ = draw_params(shapes, 0, noise=0.3)
-    wm = {"transition": _constant_output(wm["transition"], TRANSITION_OUT, [0.0, 0.0, 0.0]),
-          "reward": _constant_output(wm["reward"], HEAD_OUT, [0.5]),
-          "continue": _constant_output(wm["continue"], HEAD_OUT, [LOGIT])}
-    return batch, wm, _constant_output(value, HEAD_OUT, [[1.0], [2.0]])
+    wm = {"transition": constant_output(wm["transition"], TRANSITION_OUT, [0.0, 0.0, 0.0]),
+          "reward": constant_output(wm["reward"], HEAD_OUT, [0.5]),
+          "continue": constant_output(wm["continue"], HEAD_OUT, [LOGIT])}
+    return batch, wm, constant_output(value, HEAD_OUT, [[1.0], [2.0]])
 
 
 def test_continue_params_join_the_world_model_and_leave_the_others_as_they_were():

@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from numpy_params import draw_params
+from numpy_params import constant_output, draw_params
 
 from roca_jax.losses import (
     Transition,
@@ -131,16 +131,6 @@ def _batch(models, seed=0, terminated=(0.0, 1.0, 0.0, 0.0)):
     )
 
 
-def _constant_output(variables, path, bias):
-    """Copy of ``variables`` whose Dense at ``path`` outputs ``bias`` whatever its input."""
-    if not path:
-        return {
-            "kernel": np.zeros(variables["kernel"].shape, np.float32),
-            "bias": np.broadcast_to(np.asarray(bias, np.float32), variables["bias"].shape),
-        }
-    return {**variables, path[0]: _constant_output(variables[path[0]], path[1:], bias)}
-
-
 TRANSITION_OUT = ("params", "gnn", "node_mlp", "out")
 HEAD_OUT = ("params", "head", "out")
 
@@ -159,12 +149,12 @@ def constant_discrete():
     batch = _batch(DISCRETE)
     wm, value, target_value, actor = _random_params(DISCRETE, batch.obs)
     wm = {
-        "transition": _constant_output(wm["transition"], TRANSITION_OUT, DELTA),
-        "reward": _constant_output(wm["reward"], HEAD_OUT, [R0]),
+        "transition": constant_output(wm["transition"], TRANSITION_OUT, DELTA),
+        "reward": constant_output(wm["reward"], HEAD_OUT, [R0]),
     }
-    value = _constant_output(value, HEAD_OUT, VALUES)
-    target_value = _constant_output(target_value, HEAD_OUT, TARGET_VALUES)
-    actor = _constant_output(actor, HEAD_OUT, np.log(PI))
+    value = constant_output(value, HEAD_OUT, VALUES)
+    target_value = constant_output(target_value, HEAD_OUT, TARGET_VALUES)
+    actor = constant_output(actor, HEAD_OUT, np.log(PI))
     return batch, wm, value, target_value, actor
 
 
@@ -287,8 +277,8 @@ def test_continuous_temperature_loss_uses_the_sampled_log_prob():
     batch = _batch(CONTINUOUS)
     *_, actor = _random_params(CONTINUOUS, batch.obs)
     mean, log_std = jnp.array([0.2, -0.1]), jnp.array([-0.5, -1.0])
-    actor = _constant_output(actor, ("params", "mean_head", "out"), mean)
-    actor = _constant_output(actor, ("params", "log_std_head", "out"), log_std)
+    actor = constant_output(actor, ("params", "mean_head", "out"), mean)
+    actor = constant_output(actor, ("params", "log_std_head", "out"), log_std)
     key = jax.random.key(11)
     (loss, metrics), grad = _temperature(CONTINUOUS, 0.2, actor, batch, key, -3.0)
     _, log_prob = sample_tanh_gaussian(
