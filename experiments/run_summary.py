@@ -5,11 +5,13 @@
 
 For each seed of ``RUN_DIR`` (``config.json`` and ``metrics.jsonl`` of ``python -m
 roca_jax.train``) it gives the final value of ``--metric``, the mean of the last ``--last``
-evaluations (of every logged ``eval_*`` metric and ``train_return``), the mean from
-``--from-step`` on, the first step where the metric reaches ``--reach`` and how many
+evaluations (of every logged ``eval_*`` metric, ``train_return`` and ``train_success``), the
+mean from ``--from-step`` on, the first step where the metric reaches ``--reach`` and how many
 evaluations do, and the steps from ``--from-step`` on where it falls below ``--below`` (a
 policy that learned and then lost it), with the critic's start value ``eval_q_start`` at
-those steps where the run logs it. ``--log`` reads the training log's progress lines
+those steps where the run logs it, and the training episodes' success over the interval
+that ended at each (``train_success``: a fall that the interval's own episodes do not show
+lasted less than the interval). ``--log`` reads the training log's progress lines
 (``... steps   1,561 steps/s``) and adds the median rate, leaving out each call's first line,
 which includes compilation. Before this, session records were summed up by hand.
 """
@@ -27,7 +29,8 @@ from experiments.transcribe_train_log import PROGRESS
 
 
 def _means(rows: list[dict]) -> dict[str, float]:
-    keys = sorted({k for r in rows for k in r if k.startswith("eval_") or k == "train_return"})
+    keys = sorted({k for r in rows for k in r
+                   if k.startswith("eval_") or k in ("train_return", "train_success")})
     return {k: round(float(np.mean([r[k] for r in rows if k in r])), 4) for k in keys}
 
 
@@ -54,8 +57,12 @@ def seed_summary(rows: list[dict], metric: str, last: int, from_step: float, rea
         f"steps_from_{int(from_step)}_with_{metric}_below_{below:g}":
             [int(r["env_steps"]) for r in low],
     }
-    if low and all("eval_q_start" in r for r in low):
-        out["eval_q_start_at_those_steps"] = [round(float(r["eval_q_start"]), 3) for r in low]
+    # The critic's start value, and the success of the training episodes of the interval that
+    # ended there (the sampled policy over the whole interval, where the evaluation is one
+    # snapshot of the greedy policy at its end), where the run logs them.
+    for key in ("eval_q_start", "train_success"):
+        if low and all(key in r for r in low):
+            out[f"{key}_at_those_steps"] = [round(float(r[key]), 3) for r in low]
     return out
 
 

@@ -25,7 +25,8 @@ def rows():
         for seed, values in SUCCESS.items():
             out.append({"chunk": i + 1, "seed": seed, "env_steps": 100.0 * (i + 1),
                         "eval_success": values[i], "eval_q_start": Q[i],
-                        "train_return": values[i] / 2, "critic_loss": 1.0})
+                        "train_return": values[i] / 2, "critic_loss": 1.0,
+                        **({"train_success": 0.5 + i / 10} if seed == 0 else {})})
     return out
 
 
@@ -36,12 +37,14 @@ def test_per_seed_numbers(tmp_path):
     s0, s1 = got["per_seed"]["0"], got["per_seed"]["1"]
     assert (s0["evaluations"], s0["final_step"], s0["final_eval_success"]) == (5, 500, 0.9)
     assert s0["mean_of_last_2_evaluations"] == {"eval_q_start": 0.875, "eval_success": 0.5,
-                                                 "train_return": 0.25}  # no critic_loss
+                                                 "train_return": 0.25,
+                                                 "train_success": 0.85}  # no critic_loss
     assert s0["mean_from_300"]["eval_success"] == pytest.approx((0.95 + 0.1 + 0.9) / 3, abs=1e-4)
     assert s0["first_step_with_eval_success_at_least_0.9"] == 300
     assert s0["evaluations_with_eval_success_at_least_0.9"] == 2
     assert s0["steps_from_300_with_eval_success_below_0.2"] == [400]  # 100 is before 300
     assert s0["eval_q_start_at_those_steps"] == [0.85]
+    assert s0["train_success_at_those_steps"] == [0.8]  # the fourth interval's
     assert s1["first_step_with_eval_success_at_least_0.9"] is None
     assert s1["steps_from_300_with_eval_success_below_0.2"] == []
     assert "eval_q_start_at_those_steps" not in s1
