@@ -10,7 +10,9 @@ S``), each short enough for one call of the lent machine, and merged here; the r
 like a vmapped run's folder (``compare_runs`` takes it).
 
 Each ``RUN_DIR`` is a ``roca_jax.train`` folder (finished, or stopped with checkpoints). Their
-configs must be equal, and their seeds distinct; every run's rows are kept up to the last
+configs must be equal (a field that a run made before it existed lacks counts as its default,
+as ``--resume`` reads it; the merged ``config.json`` names such fields under
+``defaults_filled_in``), and their seeds distinct; every run's rows are kept up to the last
 evaluation that all of them reached. Writes ``DIR/config.json`` (the common config, ``seeds``
 the count, ``seed_list``, ``merged_from``, the ``devices`` they ran on), ``DIR/metrics.jsonl``
 and ``DIR/eval_curve.png`` (``--baseline``: a return to draw as the uniform random policy's).
@@ -19,16 +21,27 @@ and ``DIR/eval_curve.png`` (``--baseline``: a return to draw as the uniform rand
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
 
 from experiments.compare_runs import load_run
+from roca_jax.config import TrainConfig
 from roca_jax.run_log import plot_curve
 
 #: The parts of a run's ``config.json`` that may differ between the runs merged (everything
 #: else, the config and e.g. OCRL's PPO settings, must be equal).
 PER_RUN = ("seeds", "first_seed", "slate_run_dir", "device", "deterministic_gpu")
+
+
+_DEFAULTS = {f.name: f.default for f in dataclasses.fields(TrainConfig)}
+
+
+def with_defaults(config: dict, keys) -> dict:
+    """``config`` (a ``config.json``'s ``"config"``) over ``keys``: its own value, else the
+    :class:`TrainConfig` default (``None`` for a name that is no field)."""
+    return {k: config[k] if k in config else _DEFAULTS.get(k) for k in sorted(keys)}
 
 
 def merge(run_dirs: list[str]) -> tuple[dict, list[dict]]:
@@ -43,9 +56,12 @@ def merge(run_dirs: list[str]) -> tuple[dict, list[dict]]:
         if saved.get("sweep"):
             raise ValueError(f"{run_dir} is a sweep ({sorted(saved['sweep'])}); merge runs "
                              f"of one configuration")
-        # the config's fields, then the rest of config.json (e.g. OCRL's ppo_config)
-        pairs = [(k, first["config"].get(k), saved["config"].get(k))
-                 for k in sorted(set(saved["config"]) | set(first["config"]))]
+        # the config's fields, then the rest of config.json (e.g. OCRL's ppo_config). A field
+        # that a run's config.json lacks was added to TrainConfig after that run: it is read
+        # with its default, as TrainConfig.from_json (and so --resume) reads that file.
+        keys = set(saved["config"]) | set(first["config"])
+        pairs = list(zip(sorted(keys), with_defaults(first["config"], keys).values(),
+                         with_defaults(saved["config"], keys).values(), strict=True))
         pairs += [(k, first.get(k), saved.get(k)) for k in sorted(set(saved) | set(first))
                   if k not in PER_RUN and k != "config"]
         differ = [f"{k}: {a!r} in {first_dir}, {b!r} in {run_dir}" for k, a, b in pairs
@@ -69,6 +85,12 @@ def merge(run_dirs: list[str]) -> tuple[dict, list[dict]]:
     last = max(common)
     merged_rows = [r for _, rows in loaded for r in rows if r["env_steps"] <= last]
     config = {k: v for k, v in first.items() if k not in PER_RUN}  # e.g. OCRL's ppo_config
+    keys = set().union(*(saved["config"] for saved, _ in loaded))
+    config["config"] = with_defaults(first["config"], keys)
+    filled = {d: sorted(keys - set(saved["config"]))
+              for d, (saved, _) in zip(run_dirs, loaded, strict=True)}
+    if any(filled.values()):
+        config["defaults_filled_in"] = {os.path.abspath(d): f for d, f in filled.items() if f}
     config.update(seeds=len(seeds), first_seed=min(seeds), seed_list=sorted(seeds),
                   slate_run_dir=first.get("slate_run_dir"),
                   merged_from=[os.path.abspath(d) for d in run_dirs],

@@ -63,6 +63,25 @@ def test_runs_that_are_not_one_experiment_are_refused(tmp_path, capsys, second, 
     assert not os.path.exists(tmp_path / "m")
 
 
+def test_a_field_added_after_a_run_counts_as_its_default(tmp_path, capsys):
+    # Seed 0 ran before TrainConfig had continue_model (default False) and beta_continue
+    # (default 1.0); the later seeds' config.json files hold both.
+    newer = {**CONFIG, "continue_model": False, "beta_continue": 1.0}
+    write_seed_run(tmp_path / "s0", 0, [1.0, 2.0])
+    write_seed_run(tmp_path / "s1", 1, [3.0, 4.0], config=newer)
+    write_seed_run(tmp_path / "s2", 2, [5.0, 6.0], config=newer)
+    out = tmp_path / "merged"
+    config = merge([str(tmp_path / f"s{s}") for s in range(3)] + ["--out", str(out)])
+    assert config["config"] == newer
+    assert config["defaults_filled_in"] == {
+        os.path.abspath(tmp_path / "s0"): ["beta_continue", "continue_model"]}
+    # A value that is not the default is still a different experiment.
+    write_seed_run(tmp_path / "s3", 3, [1.0], config={**CONFIG, "continue_model": True})
+    with pytest.raises(SystemExit):
+        merge([str(tmp_path / "s0"), str(tmp_path / "s3"), "--out", str(tmp_path / "m")])
+    assert "continue_model: False in" in capsys.readouterr().err
+
+
 def test_one_run_or_writing_over_a_run_is_refused(tmp_path, capsys):
     write_seed_run(tmp_path / "a", 0, [1.0])
     write_seed_run(tmp_path / "b", 1, [1.0])
