@@ -51,17 +51,19 @@ def merge(run_dirs: list[str]) -> tuple[dict, list[dict]]:
         raise ValueError(f"merging needs at least two run folders, got {len(run_dirs)}")
     loaded = [load_run(d) for d in run_dirs]
     first_dir, (first, _) = run_dirs[0], loaded[0]
+    # Every config field any of the runs names. A field that a run's config.json lacks was
+    # added to TrainConfig after that run: it is read with its default, as
+    # TrainConfig.from_json (and so --resume) reads that file.
+    keys = set().union(*(saved["config"] for saved, _ in loaded))
+    first_config = with_defaults(first["config"], keys)
     seeds: list[int] = []
     for run_dir, (saved, rows) in zip(run_dirs, loaded, strict=True):
         if saved.get("sweep"):
             raise ValueError(f"{run_dir} is a sweep ({sorted(saved['sweep'])}); merge runs "
                              f"of one configuration")
-        # the config's fields, then the rest of config.json (e.g. OCRL's ppo_config). A field
-        # that a run's config.json lacks was added to TrainConfig after that run: it is read
-        # with its default, as TrainConfig.from_json (and so --resume) reads that file.
-        keys = set(saved["config"]) | set(first["config"])
-        pairs = list(zip(sorted(keys), with_defaults(first["config"], keys).values(),
-                         with_defaults(saved["config"], keys).values(), strict=True))
+        # the config's fields, then the rest of config.json (e.g. OCRL's ppo_config)
+        run_config = with_defaults(saved["config"], keys)
+        pairs = [(k, first_config[k], run_config[k]) for k in run_config]
         pairs += [(k, first.get(k), saved.get(k)) for k in sorted(set(saved) | set(first))
                   if k not in PER_RUN and k != "config"]
         differ = [f"{k}: {a!r} in {first_dir}, {b!r} in {run_dir}" for k, a, b in pairs
@@ -85,8 +87,7 @@ def merge(run_dirs: list[str]) -> tuple[dict, list[dict]]:
     last = max(common)
     merged_rows = [r for _, rows in loaded for r in rows if r["env_steps"] <= last]
     config = {k: v for k, v in first.items() if k not in PER_RUN}  # e.g. OCRL's ppo_config
-    keys = set().union(*(saved["config"] for saved, _ in loaded))
-    config["config"] = with_defaults(first["config"], keys)
+    config["config"] = first_config
     filled = {d: sorted(keys - set(saved["config"]))
               for d, (saved, _) in zip(run_dirs, loaded, strict=True)}
     if any(filled.values()):
