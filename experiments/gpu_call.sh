@@ -187,6 +187,10 @@ bring_back() {
 pixel_run() {
   local N=$1${PIX_SEED:+_s$PIX_SEED} T=$2 S=$3; shift 3
   local R=../$N
+  # A state small enough to travel (an ocrl run's: no replay buffer, 19 MB for 3 seeds at the
+  # paper's sizes) comes back as $N/state.tar; carried as runs/resume/$N (`tar -C runs/resume
+  # -xf state.tar`), it lets a fresh machine go on where the last one stopped.
+  if [ -d runs/resume/$N ] && [ ! -d $R ]; then cp -r runs/resume/$N $R; st "resuming the carried runs/resume/$N"; fi
   [ -f $R/DONE ] && { st "$N finished in an earlier call (its results came back then)"; return 0; }
   # A fresh run compiles and prefills first; a resumed one is saving steps within a minute,
   # so the last few evaluations of a run fit in what a short follow-up call leaves.
@@ -199,6 +203,12 @@ pixel_run() {
   grep -q "^final evaluation" $OUT/${N}_*.txt 2>/dev/null && touch $R/DONE
   mkdir -p $OUT/$N; ls -la $R | tee $OUT/$N/ls.txt
   bring_back $R $N
+  local newest=$(ls $R/checkpoints 2>/dev/null | grep -E '^[0-9]+$' | sort -n | tail -1)
+  if [ ! -f $R/DONE ] && [ -n "$newest" ] && [ $(du -sm $R/checkpoints/$newest | cut -f1) -lt 25 ]; then
+    tar -C .. -cf $OUT/$N/state.tar --exclude="$N/checkpoints" --exclude="$N/DONE" $N
+    tar -C .. -rf $OUT/$N/state.tar $N/checkpoints/$newest
+    st "$N's state after checkpoint $newest: $N/state.tar ($(du -sm $OUT/$N/state.tar | cut -f1) MB)"
+  fi
 }
 if [ "${STATE:-0}" = 1 ] && [ $(left) -gt 150 ]; then
   # One folder per STATE_SET, so that a warm machine never resumes another config's run.

@@ -308,7 +308,15 @@ def main(argv=None) -> dict:
             num_seeds, first_seed = saved["seeds"], saved["first_seed"]
             sweep = saved.get("sweep", {})
             check_resume_arguments(args, config, num_seeds, sweep, error, first_seed)
-            slate_dir = saved.get("slate_run_dir") or slate_dir
+            recorded = saved.get("slate_run_dir")
+            if recorded and not os.path.isdir(recorded):
+                # A run folder moved from another machine records that machine's path: the
+                # task's committed encoder instead (or --slate-run-dir), said aloud.
+                from roca_jax.evaluate import slate_folder
+
+                slate_dir = slate_folder(saved, config, slate_dir)
+            else:
+                slate_dir = recorded or slate_dir
             print(f"resuming {args.run_dir} with its saved config ({num_seeds} seeds)")
         else:
             config = build_config(args, error)

@@ -241,6 +241,39 @@ def test_ocrl_from_the_command_line_writes_the_run_folder(tmp_path, capsys):
     assert again["source"] == "checkpoint 3" and again["members"] == replay["members"]
 
 
+def test_an_ocrl_run_from_slots_moved_to_another_folder_resumes_with_the_same_numbers(
+        tmp_path, capsys):
+    """The GPU calls carry an ocrl run's state (no replay buffer) from one machine to the
+    next: a run folder whose recorded SLATE path is missing resumes with the task's
+    committed encoder, says so, and gives the numbers of a run never stopped."""
+    import shutil
+
+    args = ["--task", "navigation5x5", "--algo", "ocrl", "--preset", "quick", "--steps", "32",
+            "--set", "eval_every=16", "--set", "eval_episodes=2",
+            "--ppo-set", "num_envs=2", "--ppo-set", "num_steps=8", "--ppo-set", "minibatch_size=8",
+            "--ppo-set", "update_epochs=1", "--ppo-set", "d_model=8",
+            "--ppo-set", "num_heads=2", "--ppo-set", "ffn_dim=8", "--ppo-set", "head_hidden=8"]
+    main([*args, "--run-dir", str(tmp_path / "whole")])
+    main([*args, "--run-dir", str(tmp_path / "here"), "--stop-after", "1"])
+    shutil.copytree(tmp_path / "here", tmp_path / "moved")
+    saved = json.load(open(tmp_path / "moved" / "config.json"))
+    assert saved["slate_run_dir"].endswith(os.path.join("pretrained", "slate",
+                                                        "Navigation5x5-quick"))
+    saved["slate_run_dir"] = "/another/machine/pretrained/slate/Navigation5x5-quick"
+    json.dump(saved, open(tmp_path / "moved" / "config.json", "w"))
+    capsys.readouterr()
+    main([*args, "--run-dir", str(tmp_path / "moved"), "--resume"])
+    assert "the run's SLATE folder '/another/machine/pretrained/slate/Navigation5x5-quick' " \
+        "is not on this machine: using" in capsys.readouterr().out
+
+    def rows(name):
+        return [json.loads(line) for line in open(tmp_path / name / "metrics.jsonl")]
+
+    whole, moved = rows("whole"), rows("moved")
+    assert [r["env_steps"] for r in moved] == [16, 32]
+    assert moved == whole
+
+
 def test_ocrl_rollout_defaults_and_saved_runs_keep_theirs():
     """A fresh run takes the authors' 4 x 2,048 rollout; a saved run is rebuilt from the
     fields it resolved, whatever the defaults are now (num_updates comes from its config);
