@@ -62,6 +62,9 @@
 #             (default "lr_encoder=3e-4"; each word FIELD=VALUE[,FIELD=VALUE]) in
 #             ../slate_navs_<word, "=" and "," as "_">, time-limited to what is left (short_slate
 #             below, as OR); params, metrics and attention maps come back
+#   PSLATE=0  issue 5: where a SLATE pre-training step's time goes (experiments.profile_slate:
+#             Navigation5x5, paper sizes, batch 32, piece by piece, PSLATE_SET its options),
+#             deterministic, then --nondeterministic (about 60 s each); JSON and log back
 #   NAV=1     a chunk of the Navigation5x5 SLATE on the paper's schedule (resumes from
 #             ../slate_nav_paper, or from runs/resume/slate_nav_paper when carried, or from
 #             the committed experiments/results/slate_navigation5x5_paper_chunks/
@@ -258,6 +261,13 @@ if [ "${PROBE:-0}" = 1 ] && [ $(left) -gt 120 ]; then
   SLUG=$(slug "${PROBE_SET:-}")
   st "state_probe ${PROBE_SET:-} (limit $(( $(left) - 20 )) s)"
   timeout $(( $(left) - 20 )) python3 -m experiments.state_probe --steps ${PROBE_STEPS:-8192} --fit-steps ${PROBE_FIT:-10000} --fresh --train-envs 3 7 14 ${PROBE_SET:-} --out $OUT/state_probe$SLUG.json 2>&1 | tee $OUT/state_probe$SLUG.txt | grep -E "environments|fit steps" | tail -40
+fi
+if [ "${PSLATE:-0}" = 1 ] && [ $(left) -gt 80 ]; then
+  for nd in "" --nondeterministic; do
+    [ $(left) -gt 60 ] || { st "no time for profile_slate $nd"; break; }
+    st "profile_slate ${PSLATE_SET:-} $nd (limit $(( $(left) - 20 )) s)"
+    timeout $(( $(left) - 20 )) python3 -m experiments.profile_slate ${PSLATE_SET:-} $nd --out $OUT/profile_slate${nd:+_nondet}.json 2>&1 | tail -12 | tee -a $OUT/profile_slate.txt
+  done
 fi
 if [ "${NAV:-1}" = 1 ] && [ $(left) -gt 150 ]; then
   R=../slate_nav_paper

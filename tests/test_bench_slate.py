@@ -33,3 +33,35 @@ def test_products_by_module_sum_to_the_step_and_count_a_dense_layer_by_hand(tmp_
     total = matmul_flops(trainer.step, trainer.init(), frames) / 1e9
     assert abs(sum(modules.values()) - total) < 1e-12
     assert abs(row["products_gflop_per_step"] - total) < 1e-12
+
+
+def test_profile_slate_times_pieces_and_counts_the_cnn_by_hand(tmp_path):
+    """experiments.profile_slate: each piece timed, with its products. The CNN's, forward and
+    backward, by hand: the first conv (3 input channels, images not differentiated) forward
+    and weight gradient, the later convs forward, weight and input gradients, and the
+    position embedding (4 ramps to C channels, once per call, not per image) twice."""
+    from experiments import profile_slate
+
+    sets = []
+    for field, value in TINY.items():
+        sets += ["--set", f"{field}={value}"]
+    out = tmp_path / "profile.json"
+    profile_slate.main(["--task", TASK, "--preset", "quick", *sets, "--pieces", "cnn",
+                        "optimizer", "decoder", "--iters", "2", "--repeats", "1",
+                        "--out", str(out)])
+    result = json.loads(out.read_text())
+    assert result["batch_size"] == 8 and result["deterministic_gpu"] is True
+    pieces = result["pieces"]
+    assert list(pieces) == ["cnn", "optimizer", "decoder"]
+    assert all(p["ms"] > 0 for p in pieces.values())
+    b, r, c, k = 8, TINY["resolution"], TINY["cnn_channels"], 5
+    first = 2 * b * r * r * c * 3 * k * k
+    later = 2 * b * r * r * c * c * k * k
+    ramps = 2 * r * r * 4 * c
+    expected = 2 * first + 3 * later * (TINY["cnn_layers"] - 1) + 2 * ramps
+    assert pieces["cnn"]["products_gflop"] * 1e9 == expected
+    assert pieces["optimizer"]["products_gflop"] == 0
+    # The decoder's products include its first feed-forward layer's, forward and backward.
+    t, d = (r // 4) ** 2, TINY["d_model"]
+    assert pieces["decoder"]["products_gflop"] * 1e9 > 3 * 2 * b * t * d * 4 * d
+    assert "share_of_step" not in pieces["cnn"]  # no step to hold the pieces against
