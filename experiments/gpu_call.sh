@@ -186,7 +186,9 @@ bring_back() {
 # the one that call resumes. Each save of that size blocked training for about 18 s (session
 # 36: 6 saves and 120 s outside the training chunks in a 547 s call), so by default
 # (PIX_CKPT=100) none is written between, which gives each call about 120k more steps;
-# PIX_CKPT=10 brings back the periodic saves, for a run a crash could cut short.
+# PIX_CKPT=10 brings back the periodic saves, for a run a crash could cut short. PIX_RESERVE
+# (default 60) is the seconds a run leaves to the steps after it (its --time-limit is what
+# is left less that).
 pixel_run() {
   local N=$1${PIX_SEED:+_s$PIX_SEED} T=$2 S=$3; shift 3
   local R=../$N
@@ -199,10 +201,10 @@ pixel_run() {
   # so the last few evaluations of a run fit in what a short follow-up call leaves.
   local NEED=300; [ -d $R/checkpoints ] && NEED=150
   [ $(left) -gt $NEED ] || { st "no time for $N ($T from pixels${*:+ $*}): it needs more than $NEED s left"; return 1; }
-  local TL=$(( $(left) - 60 )) SEEDS="--seeds ${PIX_SEEDS:-3} ${PIX_SEED:+--seed $PIX_SEED}"
+  local TL=$(( $(left) - ${PIX_RESERVE:-60} )) SEEDS="--seeds ${PIX_SEEDS:-3} ${PIX_SEED:+--seed $PIX_SEED}"
   local RES=$(resume_flag $R)
   st "$T from pixels $*, $SEEDS $RES, time-limit $TL"
-  timeout $(( $(left) - 15 )) python3 -m roca_jax.train --task $T --preset paper $SEEDS $RES --steps $S --set buffer_size=$S --set compute_dtype=bfloat16 --set replay_dtype=bfloat16 ${PIXEL_SET:-} "$@" --run-dir $R --time-limit $TL --checkpoint-every ${PIX_CKPT:-100} 2>&1 | tee $OUT/${N}_$(date +%H%M).txt | grep -v "^\s*$" | tail -20
+  timeout $(( $(left) - ${PIX_RESERVE:-60} + 45 )) python3 -m roca_jax.train --task $T --preset paper $SEEDS $RES --steps $S --set buffer_size=$S --set compute_dtype=bfloat16 --set replay_dtype=bfloat16 ${PIXEL_SET:-} "$@" --run-dir $R --time-limit $TL --checkpoint-every ${PIX_CKPT:-100} 2>&1 | tee $OUT/${N}_$(date +%H%M).txt | grep -v "^\s*$" | tail -20
   grep -q "^final evaluation" $OUT/${N}_*.txt 2>/dev/null && touch $R/DONE
   mkdir -p $OUT/$N; ls -la $R | tee $OUT/$N/ls.txt
   bring_back $R $N
