@@ -81,6 +81,14 @@ T0=$(date +%s); LIMIT=${LIMIT:-570}
 FINAL_OUT=$OUT; rm -rf ../res; mkdir -p ../res; OUT=$(cd ../res && pwd)
 st() { echo "[$(( $(date +%s) - T0 ))s $(date -u +%H:%M:%S)] $*" | tee -a $OUT/stamps.txt; }
 left() { echo $(( LIMIT - ( $(date +%s) - T0 ) )); }
+# pack: what is under $OUT so far, into $FINAL_OUT as res.tar.* (15 MB pieces), after each
+# long step, so that a call the device tool stops (its device time ran out during the start
+# or the command) still returns the steps it finished; skipped while over the 58 MB the
+# final packing trims to.
+pack() {
+  [ $(du -sm $OUT | cut -f1) -gt 58 ] && return 0
+  rm -f $FINAL_OUT/res.tar.*; tar -C $OUT -cf - . | split -b 15M - $FINAL_OUT/res.tar.
+}
 # slug "--set a=1 --set b=2": a folder or file suffix from --set words ("_a_1_b_2")
 slug() { echo "$1" | sed 's/--set//g; s/[^A-Za-z0-9]\+/_/g; s/_$//'; }
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > $OUT/card.txt; cat $OUT/card.txt
@@ -208,11 +216,13 @@ pixel_run() {
   grep -q "^final evaluation" $OUT/${N}_*.txt 2>/dev/null && touch $R/DONE
   mkdir -p $OUT/$N; ls -la $R | tee $OUT/$N/ls.txt
   bring_back $R $N
+  pack
   local newest=$(ls $R/checkpoints 2>/dev/null | grep -E '^[0-9]+$' | sort -n | tail -1)
   if [ ! -f $R/DONE ] && [ -n "$newest" ] && [ $(du -sm $R/checkpoints/$newest | cut -f1) -lt 25 ]; then
     tar -C .. -cf $OUT/$N/state.tar --exclude="$N/checkpoints" --exclude="$N/DONE" $N
     tar -C .. -rf $OUT/$N/state.tar $N/checkpoints/$newest
     st "$N's state after checkpoint $newest: $N/state.tar ($(du -sm $OUT/$N/state.tar | cut -f1) MB)"
+    pack
   fi
 }
 if [ "${STATE:-0}" = 1 ] && [ $(left) -gt 150 ]; then
@@ -269,6 +279,7 @@ if [ "${PSLATE:-0}" = 1 ] && [ $(left) -gt 80 ]; then
     [ $(left) -gt 60 ] || { st "no time for profile_slate $nd"; break; }
     st "profile_slate ${PSLATE_SET:-} $nd (limit $(( $(left) - 20 )) s)"
     timeout $(( $(left) - 20 )) python3 -m experiments.profile_slate ${PSLATE_SET:-} $nd --out $OUT/profile_slate${nd:+_nondet}.json 2>&1 | tail -12 | tee -a $OUT/profile_slate.txt
+    pack
   done
 fi
 if [ "${NAV:-1}" = 1 ] && [ $(left) -gt 150 ]; then
@@ -295,5 +306,5 @@ while [ $(du -sm $OUT | cut -f1) -gt 58 ]; do
   rm -rf $P; st "left ${P#$OUT/} behind: over the 64 MB the call can return"
 done
 st done
-tar -C $OUT -cf - . | split -b 15M - $FINAL_OUT/res.tar.
+rm -f $FINAL_OUT/res.tar.*; tar -C $OUT -cf - . | split -b 15M - $FINAL_OUT/res.tar.
 ls -la $FINAL_OUT
