@@ -50,7 +50,7 @@ def test_profile_slate_times_pieces_and_counts_the_cnn_by_hand(tmp_path):
                         "optimizer", "decoder", "--iters", "2", "--repeats", "1",
                         "--out", str(out)])
     result = json.loads(out.read_text())
-    assert result["batch_size"] == 8 and result["deterministic_gpu"] is True
+    assert result["batch_size"] == 8 and result["iters"] == 2 and result["repeats"] == 1
     pieces = result["pieces"]
     assert list(pieces) == ["cnn", "optimizer", "decoder"]
     assert all(p["ms"] > 0 for p in pieces.values())
