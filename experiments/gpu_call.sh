@@ -81,13 +81,28 @@ T0=$(date +%s); LIMIT=${LIMIT:-570}
 FINAL_OUT=$OUT; rm -rf ../res; mkdir -p ../res; OUT=$(cd ../res && pwd)
 st() { echo "[$(( $(date +%s) - T0 ))s $(date -u +%H:%M:%S)] $*" | tee -a $OUT/stamps.txt; }
 left() { echo $(( LIMIT - ( $(date +%s) - T0 ) )); }
-# pack: what is under $OUT so far, into $FINAL_OUT as res.tar.* (15 MB pieces), after each
-# long step, so that a call the device tool stops (its device time ran out during the start
-# or the command) still returns the steps it finished; skipped while over the 58 MB the
-# final packing trims to.
+# pack [final]: what is under $OUT so far, into $FINAL_OUT as res.tar.* (15 MB pieces),
+# after each long step, so that a call the device tool stops (its device time ran out during
+# the start or the command) still returns the steps it finished; skipped while over the 58 MB
+# the final packing trims to, except for that one ("pack final").
 pack() {
-  [ $(du -sm $OUT | cut -f1) -gt 58 ] && return 0
+  [ "${1:-}" != final ] && [ $(du -sm $OUT | cut -f1) -gt 58 ] && return 0
   rm -f $FINAL_OUT/res.tar.*; tar -C $OUT -cf - . | split -b 15M - $FINAL_OUT/res.tar.
+}
+# from_carried NAME: ../NAME from runs/resume/NAME when a call carried that and the machine
+# has no ../NAME yet (a fresh machine goes on where the last one stopped)
+from_carried() {
+  if [ -d runs/resume/$1 ] && [ ! -d ../$1 ]; then cp -r runs/resume/$1 ../$1; st "resuming the carried runs/resume/$1"; fi
+}
+# newest_checkpoint RUN_DIR: the number of its newest checkpoint (nothing when it has none)
+newest_checkpoint() { ls $1/checkpoints 2>/dev/null | grep -E '^[0-9]+$' | sort -n | tail -1; }
+# state_tar NAME FILE: ../NAME with only its newest checkpoint, as the tar FILE. Two steps:
+# an --exclude also drops the paths named after it (session 29 lost the checkpoint that way),
+# so the newest checkpoint is appended without one.
+state_tar() {
+  local newest=$(newest_checkpoint ../$1)
+  tar -C .. -cf $2 --exclude="$1/checkpoints" --exclude="$1/DONE" $1
+  if [ -n "$newest" ]; then tar -C .. -rf $2 $1/checkpoints/$newest; fi
 }
 # slug "--set a=1 --set b=2": a folder or file suffix from --set words ("_a_1_b_2")
 slug() { echo "$1" | sed 's/--set//g; s/[^A-Za-z0-9]\+/_/g; s/_$//'; }
@@ -203,7 +218,7 @@ pixel_run() {
   # A state small enough to travel (an ocrl run's: no replay buffer, 19 MB for 3 seeds at the
   # paper's sizes) comes back as $N/state.tar; carried as runs/resume/$N (`tar -C runs/resume
   # -xf state.tar`), it lets a fresh machine go on where the last one stopped.
-  if [ -d runs/resume/$N ] && [ ! -d $R ]; then cp -r runs/resume/$N $R; st "resuming the carried runs/resume/$N"; fi
+  from_carried $N
   [ -f $R/DONE ] && { st "$N finished in an earlier call (its results came back then)"; return 0; }
   # A fresh run compiles and prefills first; a resumed one is saving steps within a minute,
   # so the last few evaluations of a run fit in what a short follow-up call leaves.
@@ -216,14 +231,12 @@ pixel_run() {
   grep -q "^final evaluation" $OUT/${N}_*.txt 2>/dev/null && touch $R/DONE
   mkdir -p $OUT/$N; ls -la $R | tee $OUT/$N/ls.txt
   bring_back $R $N
-  pack
-  local newest=$(ls $R/checkpoints 2>/dev/null | grep -E '^[0-9]+$' | sort -n | tail -1)
+  local newest=$(newest_checkpoint $R)
   if [ ! -f $R/DONE ] && [ -n "$newest" ] && [ $(du -sm $R/checkpoints/$newest | cut -f1) -lt 25 ]; then
-    tar -C .. -cf $OUT/$N/state.tar --exclude="$N/checkpoints" --exclude="$N/DONE" $N
-    tar -C .. -rf $OUT/$N/state.tar $N/checkpoints/$newest
+    state_tar $N $OUT/$N/state.tar
     st "$N's state after checkpoint $newest: $N/state.tar ($(du -sm $OUT/$N/state.tar | cut -f1) MB)"
-    pack
   fi
+  pack
 }
 if [ "${STATE:-0}" = 1 ] && [ $(left) -gt 150 ]; then
   # One folder per STATE_SET, so that a warm machine never resumes another config's run.
@@ -284,7 +297,7 @@ if [ "${PSLATE:-0}" = 1 ] && [ $(left) -gt 80 ]; then
 fi
 if [ "${NAV:-1}" = 1 ] && [ $(left) -gt 150 ]; then
   R=../slate_nav_paper
-  if [ -d runs/resume/slate_nav_paper ] && [ ! -d $R ]; then cp -r runs/resume/slate_nav_paper $R; fi
+  from_carried slate_nav_paper
   # A fresh checkout holds no ignored runs/: the newest chunk's state is committed.
   COMMITTED=experiments/results/slate_navigation5x5_paper_chunks/resume_state.tar.xz
   if [ -f $COMMITTED ] && [ ! -d $R ]; then tar -C .. -xJf $COMMITTED; st "resuming the committed SLATE chunk state"; fi
@@ -292,11 +305,7 @@ if [ "${NAV:-1}" = 1 ] && [ $(left) -gt 150 ]; then
   TL=$(( $(left) - 45 ))
   st "nav paper-schedule chunk $RES time-limit $TL"
   python3 -m roca_jax.pretrain --task navigation5x5 --preset paper $RES --set eval_every=5000 --set checkpoint_every=5000 --set log_every=1000 --run-dir $R --data-root ../slate_data --time-limit $TL 2>&1 | grep -v "^\s*$" | tail -30 | tee $OUT/slate_nav_chunk.txt
-  newest=$(ls $R/checkpoints 2>/dev/null | grep -E '^[0-9]+$' | sort -n | tail -1)
-  # Two steps: an --exclude also drops the paths named after it (session 29 lost the
-  # checkpoint that way), so the newest checkpoint is appended without one.
-  tar -C .. -cf $OUT/slate_nav_paper.tar --exclude="slate_nav_paper/checkpoints" slate_nav_paper
-  if [ -n "$newest" ]; then tar -C .. -rf $OUT/slate_nav_paper.tar slate_nav_paper/checkpoints/$newest; fi
+  state_tar slate_nav_paper $OUT/slate_nav_paper.tar
   ls -la $OUT/slate_nav_paper.tar
 fi
 # The device tool returns at most 64 MB: the largest policy folders stay behind first.
@@ -306,5 +315,5 @@ while [ $(du -sm $OUT | cut -f1) -gt 58 ]; do
   rm -rf $P; st "left ${P#$OUT/} behind: over the 64 MB the call can return"
 done
 st done
-rm -f $FINAL_OUT/res.tar.*; tar -C $OUT -cf - . | split -b 15M - $FINAL_OUT/res.tar.
+pack final
 ls -la $FINAL_OUT
