@@ -70,10 +70,16 @@
 #             the committed experiments/results/slate_navigation5x5_paper_chunks/
 #             resume_state.tar.xz); its state comes back as slate_nav_paper.tar
 # Set a step to 0 to skip it, e.g. `OR=0 NAV=0 LIMIT=300 bash experiments/gpu_call.sh`.
+# ONLY=1 turns every step off unless it is named: `ONLY=1 NAV=1 LIMIT=300 bash
+# experiments/gpu_call.sh` runs the SLATE chunk alone (the same as setting BENCH, DET, OR,
+# SBENCH, NAVPIX, PROFILE and NAV, the steps that default to on, to 0 but for NAV).
 # Run folders, frames and the compilation cache live outside the checkout (../), so that a
 # follow-up call on the warm machine reuses them. Everything comes back as $OUT/res.tar.*
 # (15 MB pieces: `cat res.tar.* | tar -x`).
 set -u
+if [ "${ONLY:-0}" = 1 ]; then
+  : "${BENCH:=0}" "${DET:=0}" "${OR:=0}" "${SBENCH:=0}" "${NAVPIX:=0}" "${PROFILE:=0}" "${NAV:=0}"
+fi
 python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target /tmp/site .whl/*.whl $(ls .whl_mujoco/*.whl 2>/dev/null) || exit 9
 export PYTHONPATH=$PWD:/tmp/site PYTHONUNBUFFERED=1
 export JAX_COMPILATION_CACHE_DIR=$PWD/../jaxcache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=2
