@@ -71,15 +71,14 @@
 #             resume_state.tar.xz); its state comes back as slate_nav_paper.tar
 # Set a step to 0 to skip it, e.g. `OR=0 NAV=0 LIMIT=300 bash experiments/gpu_call.sh`.
 # ONLY=1 turns every step off unless it is named: `ONLY=1 NAV=1 LIMIT=300 bash
-# experiments/gpu_call.sh` runs the SLATE chunk alone (the same as setting BENCH, DET, OR,
-# SBENCH, NAVPIX, PROFILE and NAV, the steps that default to on, to 0 but for NAV).
+# experiments/gpu_call.sh` runs the SLATE chunk alone (the steps that default to on, BENCH,
+# DET, OR, SBENCH, NAVPIX, PROFILE and NAV, read their default from ON).
 # Run folders, frames and the compilation cache live outside the checkout (../), so that a
 # follow-up call on the warm machine reuses them. Everything comes back as $OUT/res.tar.*
 # (15 MB pieces: `cat res.tar.* | tar -x`).
 set -u
-if [ "${ONLY:-0}" = 1 ]; then
-  : "${BENCH:=0}" "${DET:=0}" "${OR:=0}" "${SBENCH:=0}" "${NAVPIX:=0}" "${PROFILE:=0}" "${NAV:=0}"
-fi
+# ON: the default of the steps that are on unless switched off (0 with ONLY=1)
+ON=1; [ "${ONLY:-0}" = 1 ] && ON=0
 python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target /tmp/site .whl/*.whl $(ls .whl_mujoco/*.whl 2>/dev/null) || exit 9
 export PYTHONPATH=$PWD:/tmp/site PYTHONUNBUFFERED=1
 export JAX_COMPILATION_CACHE_DIR=$PWD/../jaxcache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=2
@@ -114,7 +113,7 @@ state_tar() {
 slug() { echo "$1" | sed 's/--set//g; s/[^A-Za-z0-9]\+/_/g; s/_$//'; }
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > $OUT/card.txt; cat $OUT/card.txt
 python3 -c "import jax, sys; print(jax.__version__, jax.devices(), sys.version.split()[0])" | tee -a $OUT/card.txt
-if grep -q H100 $OUT/card.txt && [ "${BENCH:-1}" = 1 ]; then
+if grep -q H100 $OUT/card.txt && [ "${BENCH:-$ON}" = 1 ]; then
   st render check
   timeout 90 python3 -m experiments.check_render_gpu 2>&1 | tee $OUT/check_render_gpu.txt
   st bench_envs
@@ -124,7 +123,7 @@ if [ "${BF16CHECK:-0}" = 1 ]; then
   st "check_bf16_rounding"
   timeout 120 python3 -m experiments.check_bf16_rounding --out $OUT/check_bf16_rounding.json 2>&1 | tail -24
 fi
-if [ "${DET:-1}" = 1 ]; then
+if [ "${DET:-$ON}" = 1 ]; then
 for r in det_a det_b; do
   [ $(left) -lt 60 ] && { st "no time for $r"; break; }
   st "$r (limit $(left) s)"
@@ -166,12 +165,12 @@ short_slate() {
   timeout 50 python3 -m experiments.slate_attention_maps --task $T --run-dir $R --data-root ../slate_data --frames 4 --out $R/attention.png 2>&1 | tail -3
   mkdir -p $OUT/$N; cp -r $R/params $R/*.json* $R/*.png $R/*.txt $OUT/$N/ 2>/dev/null; du -sh $OUT/$N
 }
-if [ "${OR:-1}" = 1 ] && [ $(left) -gt 200 ]; then
+if [ "${OR:-$ON}" = 1 ] && [ $(left) -gt 200 ]; then
   short_slate slate_or object_reaching 70 --set num_frames=300000
 fi
 # part NAME: whether SBENCH_PARTS (default all four) names this part of the SLATE benchmarks
 part() { case " ${SBENCH_PARTS:-precision bf16conv map nondet} " in *" $1 "*) return 0;; esac; return 1; }
-if [ "${SBENCH:-1}" = 1 ] && [ $(left) -gt 200 ]; then
+if [ "${SBENCH:-$ON}" = 1 ] && [ $(left) -gt 200 ]; then
   if part precision; then
     st "bench_slate precision default/bfloat16 (deterministic)"
     timeout 130 python3 -m experiments.bench_slate --batch-sizes 32 --calls 5 --precision default bfloat16 --out $OUT/bench_slate_det.json 2>&1 | tail -4
@@ -254,7 +253,7 @@ if [ "${STATE:-0}" = 1 ] && [ $(left) -gt 150 ]; then
   timeout $(( $(left) - 15 )) python3 -m roca_jax.train --task $ST --obs state --preset paper --seeds ${STATE_SEEDS:-3} --seed ${STATE_SEED:-0} $RES --steps ${STATE_STEPS:-200000} --set buffer_size=${STATE_STEPS:-200000} --set compute_dtype=bfloat16 ${STATE_SET:-} --run-dir $R --time-limit $TL 2>&1 | tee $OUT/${SN}_$(date +%H%M).txt | grep -v "^\s*$" | tail -12
   bring_back $R $SN
 fi
-[ "${NAVPIX:-1}" = 1 ] && pixel_run nav_pixels navigation5x5 ${NAVPIX_STEPS:-400000}
+[ "${NAVPIX:-$ON}" = 1 ] && pixel_run nav_pixels navigation5x5 ${NAVPIX_STEPS:-400000}
 if [ "${DETPIX:-0}" = 1 ] && [ $(left) -gt 150 ]; then
   # The first two evaluations of a committed one-seed pixel run, again on this machine: the
   # same config and seed must log the same numbers (a new compilation, maybe a new machine).
@@ -276,7 +275,7 @@ done
 for a in ${ABL_ALGOS:-}; do
   pixel_run abl_$a navigation5x5 ${ABL_STEPS:-300000} --algo $a || break
 done
-if [ "${PROFILE:-1}" = 1 ] && [ $(left) -gt 200 ]; then
+if [ "${PROFILE:-$ON}" = 1 ] && [ $(left) -gt 200 ]; then
   for nd in "" $( [ "${PROFILE_ND:-1}" = 1 ] && echo --nondeterministic ); do
     [ $(left) -gt 90 ] || { st "no time for profile_loop $nd"; break; }
     PT=$(( $(left) - 30 )); [ $PT -gt ${PROFILE_TIMEOUT:-200} ] && PT=${PROFILE_TIMEOUT:-200}
@@ -301,7 +300,7 @@ if [ "${PSLATE:-0}" = 1 ] && [ $(left) -gt 80 ]; then
     pack
   done
 fi
-if [ "${NAV:-1}" = 1 ] && [ $(left) -gt 150 ]; then
+if [ "${NAV:-$ON}" = 1 ] && [ $(left) -gt 150 ]; then
   R=../slate_nav_paper
   from_carried slate_nav_paper
   # A fresh checkout holds no ignored runs/: the newest chunk's state is committed.
