@@ -94,10 +94,16 @@ pack() {
   [ "${1:-}" != final ] && [ $(du -sm $OUT | cut -f1) -gt 58 ] && return 0
   rm -f $FINAL_OUT/res.tar.*; tar -C $OUT -cf - . | split -b 15M - $FINAL_OUT/res.tar.
 }
-# from_carried NAME: ../NAME from runs/resume/NAME when a call carried that and the machine
-# has no ../NAME yet (a fresh machine goes on where the last one stopped)
+# from_carried NAME: ../NAME, when the machine has none yet, from runs/resume/NAME when a call
+# carried that, else from the committed experiments/results/resume/NAME.tar (a state.tar that
+# came back, committed because a new session's checkout has no runs/): a fresh machine goes
+# on where the last one stopped
 from_carried() {
-  if [ -d runs/resume/$1 ] && [ ! -d ../$1 ]; then cp -r runs/resume/$1 ../$1; st "resuming the carried runs/resume/$1"; fi
+  [ -d ../$1 ] && return 0
+  if [ -d runs/resume/$1 ]; then cp -r runs/resume/$1 ../$1; st "resuming the carried runs/resume/$1"
+  elif [ -f experiments/results/resume/$1.tar ]; then
+    tar -C .. -xf experiments/results/resume/$1.tar && st "resuming the committed experiments/results/resume/$1.tar"
+  fi
 }
 # newest_checkpoint RUN_DIR: the number of its newest checkpoint (nothing when it has none)
 newest_checkpoint() { ls $1/checkpoints 2>/dev/null | grep -E '^[0-9]+$' | sort -n | tail -1; }
