@@ -102,7 +102,8 @@ from_carried() {
   [ -d ../$1 ] && return 0
   if [ -d runs/resume/$1 ]; then cp -r runs/resume/$1 ../$1; st "resuming the carried runs/resume/$1"
   elif [ -f experiments/results/resume/$1.tar ]; then
-    tar -C .. -xf experiments/results/resume/$1.tar && st "resuming the committed experiments/results/resume/$1.tar"
+    if tar -C .. -xf experiments/results/resume/$1.tar; then st "resuming the committed experiments/results/resume/$1.tar"
+    else rm -rf ../$1; st "experiments/results/resume/$1.tar did not extract: $1 starts afresh"; fi
   fi
 }
 # newest_checkpoint RUN_DIR: the number of its newest checkpoint (nothing when it has none)
