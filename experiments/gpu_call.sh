@@ -94,16 +94,17 @@ pack() {
   [ "${1:-}" != final ] && [ $(du -sm $OUT | cut -f1) -gt 58 ] && return 0
   rm -f $FINAL_OUT/res.tar.*; tar -C $OUT -cf - . | split -b 15M - $FINAL_OUT/res.tar.
 }
-# from_carried NAME: ../NAME, when the machine has none yet, from runs/resume/NAME when a call
-# carried that, else from the committed experiments/results/resume/NAME.tar (a state.tar that
-# came back, committed because a new session's checkout has no runs/): a fresh machine goes
-# on where the last one stopped
+# from_carried NAME [TAR]: ../NAME, when the machine has none yet, from runs/resume/NAME when a
+# call carried that, else from the committed tar TAR (default experiments/results/resume/
+# NAME.tar: a state.tar that came back, committed because a new session's checkout has no
+# runs/; plain or xz, tar tells them apart): a fresh machine goes on where the last one stopped
 from_carried() {
+  local C=${2:-experiments/results/resume/$1.tar}
   [ -d ../$1 ] && return 0
   if [ -d runs/resume/$1 ]; then cp -r runs/resume/$1 ../$1; st "resuming the carried runs/resume/$1"
-  elif [ -f experiments/results/resume/$1.tar ]; then
-    if tar -C .. -xf experiments/results/resume/$1.tar; then st "resuming the committed experiments/results/resume/$1.tar"
-    else rm -rf ../$1; st "experiments/results/resume/$1.tar did not extract: $1 starts afresh"; fi
+  elif [ -f $C ]; then
+    if tar -C .. -xf $C; then st "resuming the committed $C"
+    else rm -rf ../$1; st "$C did not extract: $1 starts afresh"; fi
   fi
 }
 # newest_checkpoint RUN_DIR: the number of its newest checkpoint (nothing when it has none)
@@ -309,10 +310,8 @@ if [ "${PSLATE:-0}" = 1 ] && [ $(left) -gt 80 ]; then
 fi
 if [ "${NAV:-$ON}" = 1 ] && [ $(left) -gt 150 ]; then
   R=../slate_nav_paper
-  from_carried slate_nav_paper
   # A fresh checkout holds no ignored runs/: the newest chunk's state is committed.
-  COMMITTED=experiments/results/slate_navigation5x5_paper_chunks/resume_state.tar.xz
-  if [ -f $COMMITTED ] && [ ! -d $R ]; then tar -C .. -xJf $COMMITTED; st "resuming the committed SLATE chunk state"; fi
+  from_carried slate_nav_paper experiments/results/slate_navigation5x5_paper_chunks/resume_state.tar.xz
   if [ -d $R/checkpoints ]; then RES="--resume"; else RES=""; fi
   TL=$(( $(left) - 45 ))
   st "nav paper-schedule chunk $RES time-limit $TL"
