@@ -1,0 +1,60 @@
+"""experiments.slot_key_sources: its variance shares by hand, and a run on a tiny SLATE."""
+
+import numpy as np
+import pytest
+
+from experiments import slot_key_sources as ks
+
+
+def test_variance_explained_by_hand():
+    # One channel, values 0, 1, 2 and 4, 5, 6 in two groups: overall mean 3, total SS
+    # 9 + 4 + 1 + 1 + 4 + 9 = 28; group means 1 and 5, within SS 2 + 2 = 4; share 1 - 4/28.
+    values = np.array([[0.0], [1.0], [2.0], [4.0], [5.0], [6.0]])
+    groups = np.array([7, 7, 7, 9, 9, 9])
+    assert ks.variance_explained(values, groups) == pytest.approx(6 / 7)
+    # Constant groups explain everything; groups all at the overall mean explain nothing.
+    assert ks.variance_explained(np.array([[1.0], [1.0], [3.0]]), np.array([0, 0, 1])) == 1.0
+    assert ks.variance_explained(np.array([[0.0], [2.0], [0.0], [2.0]]),
+                                 np.array([0, 0, 1, 1])) == pytest.approx(0.0)
+    # Channels add: a second channel that is constant within groups lifts the share.
+    two = np.concatenate([values, np.array([[0.0], [0.0], [0.0], [2.0], [2.0], [2.0]])], 1)
+    # total SS 28 + 6 = 34, within 4 + 0: 1 - 4/34
+    assert ks.variance_explained(two, groups) == pytest.approx(1 - 4 / 34)
+
+
+def test_variance_explained_refuses_bad_input():
+    with pytest.raises(ValueError, match="do not vary"):
+        ks.variance_explained(np.ones((3, 2)), np.array([0, 1, 2]))
+    with pytest.raises(ValueError, match=r"expected \[M, D\] and \[M\]"):
+        ks.variance_explained(np.ones((3, 2)), np.array([0, 1]))
+
+
+def test_cosine_by_distance_separates_same_and_other_objects():
+    # 4 x 4 grid, object 1 in the left two columns with key (1, 0), object 2 in the right two
+    # with key (0, 1): same-object pairs have cosine 1, other-object pairs 0.
+    r = 4
+    ids = np.where(np.arange(r * r) % r < 2, 1, 2)[None]
+    keys = np.where((ids == 1)[..., None], np.array([1.0, 0.0]), np.array([0.0, 3.0]))
+    out = ks.cosine_by_distance(keys, ids, r, pairs=500)
+    band = out["1-4"]
+    assert band["same_object"] == 1.0 and band["other_object"] == 0.0
+    assert band["same_pairs"] > 0 and band["other_pairs"] > 0
+    # The largest distance on a 4 x 4 grid is sqrt(18) < 8: the far bands are empty.
+    assert out["8-16"]["same_object"] is None and out["8-16"]["same_pairs"] == 0
+
+
+def test_main_on_the_tiny_test_slate(tmp_path):
+    result = ks.main(["--run-dirs", "tests/data/slate_navigation5x5_quick_v1", "--frames", "8",
+                      "--random-init", "--data-root", str(tmp_path / "data"),
+                      "--out", str(tmp_path / "out.json")])
+    rows = result["rows"]
+    assert [row["parameters"] for row in rows] == ["trained", "random_init"]
+    for row in rows:
+        assert row["frames"] == 8
+        for part in row["variance_explained"].values():
+            for share in part.values():
+                assert 0.0 <= share["position"] <= 1.0 and 0.0 <= share["object_id"] <= 1.0
+    # The two parameter sets compute different keys.
+    assert (rows[0]["variance_explained"]["keys"]["foreground"]
+            != rows[1]["variance_explained"]["keys"]["foreground"])
+    assert (tmp_path / "out.json").exists()
