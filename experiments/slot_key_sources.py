@@ -12,11 +12,22 @@ taken to that resolution by nearest neighbour, and reports:
 
 - ``variance_explained``: the fraction of the keys' variance (summed over channels) that the
   mean key of each pixel position explains, and the fraction the mean key of each object id
-  explains, over foreground pixels and over every pixel (:func:`variance_explained`);
+  explains, over foreground pixels and over every pixel (:func:`variance_explained`); the same
+  for every stage between the CNN and the keys (:data:`STAGES`: the CNN output with its
+  position embedding, the LayerNorm after it, the MLP after that, slot attention's own input
+  LayerNorm) and for the values, to say where along the way each share changes;
 - ``cosine_by_distance``: within a frame, the mean cosine similarity of the keys of two
   foreground pixels of the same object and of two different objects, for pixel pairs at
   distances 1-4, 4-8 and 8-16 (random pairs, fixed seed): how much more alike a key is to
   its own object's keys than to a neighbour's at the same distance.
+
+- ``fg_ari_keys_without_position``: a test-time intervention. Slot attention is run again
+  on the same frames with the same initial slots, but every key has its position's mean key
+  (over these frames) replaced by the mean over positions, so that the keys differ only in
+  what is not a function of the pixel's place; reported are the held-out FG-ARI, object
+  purity and objects sharing a slot as trained and so changed (:func:`keys_offset_fg_ari`).
+  Nothing is retrained: it says whether the positional part of the keys is what holds
+  FG-ARI down, not how to train without it.
 
 ``--random-init`` adds, for each encoder, the same numbers for freshly initialised
 parameters of its config (seed 1): what training changed.
@@ -30,15 +41,25 @@ import datetime
 import os
 import sys
 
+import flax.linen as nn
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from experiments.common import write_result
+from roca_jax.fg_ari import fg_ari, object_binding
 from roca_jax.pretrain import find_checkpoint, load_params, load_val_frames
-from roca_jax.slate import Slate, init_params, make_model, preprocess
+from roca_jax.slate import Slate, attention_labels, init_params, make_model, preprocess
 
 #: distance bands (in pixels of the encoder's grid) of ``cosine_by_distance``
 BANDS = ((1, 4), (4, 8), (8, 16))
+#: the per-pixel features from the CNN to slot attention, in order: (name, module path under
+#: the encoder's captured intermediates)
+STAGES = (("cnn_with_position", ("cnn",)), ("input_norm", ("input_norm",)),
+          ("input_mlp", ("input_mlp_out",)),
+          ("slot_attention_norm", ("slot_attention", "norm_inputs")),
+          ("keys", ("slot_attention", "project_k")),
+          ("values", ("slot_attention", "project_v")))
 
 
 def variance_explained(values: np.ndarray, groups: np.ndarray) -> float:
@@ -100,30 +121,73 @@ def key_sources(config, params, frames: np.ndarray, masks: np.ndarray,
                                rngs={"slots": jax.random.key(0)},
                                capture_intermediates=True, mutable=["intermediates"])
         inter = state["intermediates"]["encoder"]
-        return (inter["slot_attention"]["project_k"]["__call__"][0],
-                inter["cnn"]["__call__"][0])
+        out = {}
+        for name, path in STAGES:
+            node = inter
+            for part in path:
+                node = node[part]
+            out[name] = node["__call__"][0].reshape(frames.shape[0], r * r, -1)
+        return out
 
-    keys, cnn = [], []
-    for i in range(0, len(frames), batch):
-        k, x = features(params, frames[i:i + batch])
-        keys.append(np.asarray(k, np.float32))
-        cnn.append(np.asarray(x, np.float32).reshape(len(k), r * r, -1))
-    keys, cnn = np.concatenate(keys), np.concatenate(cnn)
-    n = len(frames)
+    parts = [jax.tree.map(lambda a: np.asarray(a, np.float32),
+                          features(params, frames[i:i + batch]))
+             for i in range(0, len(frames), batch)]
+    stages = {name: np.concatenate([p[name] for p in parts]) for name, _ in STAGES}
+    keys, n = stages["keys"], len(frames)
     src = (np.arange(r) * masks.shape[1]) // r  # nearest neighbour, mask -> R x R
     ids = np.asarray(masks)[:, src][:, :, src].reshape(n, r * r).astype(np.int64)
     position = np.broadcast_to(np.arange(r * r), (n, r * r)).reshape(-1)
     flat_ids = ids.reshape(-1)
     shares = {}
-    for name, values in (("keys", keys), ("cnn_with_position", cnn)):
+    for name, values in stages.items():
         values = values.reshape(n * r * r, -1)
         shares[name] = {
             where: {"position": round(variance_explained(values[sel], position[sel]), 4),
                     "object_id": round(variance_explained(values[sel], flat_ids[sel]), 4)}
             for where, sel in (("foreground", flat_ids > 0),
                                ("every_pixel", np.ones_like(flat_ids, bool)))}
+    mean_by_position = keys.mean(0)  # [R * R, D]
+    offset = mean_by_position.mean(0, keepdims=True) - mean_by_position
     return {"variance_explained": shares,
-            "cosine_by_distance": cosine_by_distance(keys, ids, r)}
+            "cosine_by_distance": cosine_by_distance(keys, ids, r),
+            "fg_ari_keys_without_position": {
+                "as_trained": keys_offset_fg_ari(config, params, frames, masks, None, batch),
+                "keys_without_position": keys_offset_fg_ari(config, params, frames, masks,
+                                                             offset, batch)}}
+
+
+def keys_offset_fg_ari(config, params, frames: np.ndarray, masks: np.ndarray,
+                       offset: np.ndarray | None, batch: int = 64) -> dict:
+    """Held-out FG-ARI, object purity and objects sharing a slot of ``frames`` (uint8
+    ``[N, H, W, 3]``, ids ``masks [N, H, W]``) with ``offset [R * R, D]`` added to every
+    image's slot-attention keys (None: as trained). The same initial slots for every call
+    (key 0), so that two calls differ only by the offset."""
+    model, r, k = make_model(config), config.resolution, config.num_slots
+    num_ids = int(np.max(masks)) + 1
+
+    def shift_keys(next_fun, args, kwargs, context):
+        out = next_fun(*args, **kwargs)
+        if (offset is not None and context.module.name == "project_k"
+                and context.method_name == "__call__"):
+            out = out + jnp.asarray(offset, out.dtype)
+        return out
+
+    @jax.jit
+    def scores(params, frames, masks):
+        with nn.intercept_methods(shift_keys):
+            _, attention = model.apply(params, preprocess(frames, r), None,
+                                       method=Slate.encode, rngs={"slots": jax.random.key(0)})
+        labels = attention_labels(attention.reshape(-1, k, r, r), *masks.shape[1:])
+        purity, shared, objects = object_binding(labels, masks, k, num_ids)
+        return fg_ari(labels, masks, k, num_ids), purity, shared, objects
+
+    parts = [[np.asarray(v) for v in scores(params, frames[i:i + batch],
+                                            np.asarray(masks[i:i + batch], np.int32))]
+             for i in range(0, len(frames), batch)]
+    ari, purity, shared, objects = (np.concatenate([p[j] for p in parts]) for j in range(4))
+    return {"fg_ari": round(float(ari.mean()), 4),
+            "object_purity": round(float(purity.sum() / objects.sum()), 4),
+            "objects_sharing_a_slot": round(float(shared.sum() / objects.sum()), 4)}
 
 
 def main(argv=None) -> dict:
@@ -162,6 +226,10 @@ def main(argv=None) -> dict:
                   f"{fg['position']:.3f} of their variance, object id {fg['object_id']:.3f}; "
                   f"cosine at 1-4 px, same object {near['same_object']}, other object "
                   f"{near['other_object']}", flush=True)
+            fa = row["fg_ari_keys_without_position"]
+            print(f"    FG-ARI {fa['as_trained']['fg_ari']:.4f} as trained, "
+                  f"{fa['keys_without_position']['fg_ari']:.4f} with the keys' positional "
+                  "mean removed", flush=True)
     argv = sys.argv[1:] if argv is None else argv
     return write_result({"command": " ".join(["python -m experiments.slot_key_sources", *argv]),
                          "device": jax.devices()[0].device_kind,

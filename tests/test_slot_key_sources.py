@@ -1,9 +1,12 @@
 """experiments.slot_key_sources: its variance shares by hand, and a run on a tiny SLATE."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from experiments import slot_key_sources as ks
+from roca_jax.pretrain import load_params, load_val_frames
 
 
 def test_variance_explained_by_hand():
@@ -51,6 +54,11 @@ def test_main_on_the_tiny_test_slate(tmp_path):
     assert [row["parameters"] for row in rows] == ["trained", "random_init"]
     for row in rows:
         assert row["frames"] == 8
+        assert list(row["variance_explained"]) == [name for name, _ in ks.STAGES]
+        scores = row["fg_ari_keys_without_position"]
+        for arm in ("as_trained", "keys_without_position"):
+            assert 0.0 <= scores[arm]["object_purity"] <= 1.0
+            assert -1.0 <= scores[arm]["fg_ari"] <= 1.0
         for part in row["variance_explained"].values():
             for share in part.values():
                 assert 0.0 <= share["position"] <= 1.0 and 0.0 <= share["object_id"] <= 1.0
@@ -58,3 +66,18 @@ def test_main_on_the_tiny_test_slate(tmp_path):
     assert (rows[0]["variance_explained"]["keys"]["foreground"]
             != rows[1]["variance_explained"]["keys"]["foreground"])
     assert (tmp_path / "out.json").exists()
+
+
+def test_keys_offset_reaches_the_keys(tmp_path):
+    config, params = load_params("tests/data/slate_navigation5x5_quick_v1")
+    config = dataclasses.replace(config, val_frames=8)
+    data = load_val_frames(config, str(tmp_path / "data"), verbose=False)
+    frames, masks = data.frames, data.masks
+    d, n = config.slot_size, config.resolution ** 2
+    plain = ks.keys_offset_fg_ari(config, params, frames, masks, None)
+    # A zero offset is the trained encoder, to the last digit.
+    assert ks.keys_offset_fg_ari(config, params, frames, masks, np.zeros((n, d))) == plain
+    # A large key that grows along the rows makes the attention follow it: the scores change.
+    ramp = np.repeat(np.linspace(-50.0, 50.0, config.resolution), config.resolution)
+    offset = ramp[:, None] * np.ones((1, d))
+    assert ks.keys_offset_fg_ari(config, params, frames, masks, offset) != plain
