@@ -6,9 +6,9 @@
 Slot attention assigns each pixel to the slot whose query best matches the pixel's key, so
 slots can separate objects only as far as the keys do. For each encoder (default: the task's
 committed paper-size checkpoint) and the first ``--frames`` of its held-out frames, this
-computes the keys (``slot_attention/project_k`` of the encoder's inputs) and the CNN output
-with its position embedding added, at the encoder's resolution, the ground-truth object ids
-taken to that resolution by nearest neighbour, and reports:
+computes the per-pixel features of every stage from the CNN to the keys and values, at the
+encoder's resolution, takes the ground-truth object ids to that resolution by nearest
+neighbour, and reports:
 
 - ``variance_explained``: the fraction of the keys' variance (summed over channels) that the
   mean key of each pixel position explains, and the fraction the mean key of each object id
@@ -19,15 +19,15 @@ taken to that resolution by nearest neighbour, and reports:
 - ``cosine_by_distance``: within a frame, the mean cosine similarity of the keys of two
   foreground pixels of the same object and of two different objects, for pixel pairs at
   distances 1-4, 4-8 and 8-16 (random pairs, fixed seed): how much more alike a key is to
-  its own object's keys than to a neighbour's at the same distance.
-
+  its own object's keys than to a neighbour's at the same distance;
 - ``fg_ari_keys_without_position``: a test-time intervention. Slot attention is run again
   on the same frames with the same initial slots, but every key has its position's mean key
   (over these frames) replaced by the mean over positions, so that the keys differ only in
   what is not a function of the pixel's place; reported are the held-out FG-ARI, object
   purity and objects sharing a slot as trained and so changed (:func:`keys_offset_fg_ari`).
-  Nothing is retrained: it says whether the positional part of the keys is what holds
-  FG-ARI down, not how to train without it.
+  Nothing is retrained: it says how much of the binding the trained slot attention does
+  rests on the positional part of the keys, not how to train without it. Both arms are
+  scored by the same function, so the as-trained arm encodes the frames once more.
 
 ``--random-init`` adds, for each encoder, the same numbers for freshly initialised
 parameters of its config (seed 1): what training changed.
@@ -112,7 +112,7 @@ def cosine_by_distance(keys: np.ndarray, ids: np.ndarray, resolution: int, pairs
 
 def key_sources(config, params, frames: np.ndarray, masks: np.ndarray,
                 batch: int = 64) -> dict:
-    """The two reports of the module docstring for one encoder's ``params``."""
+    """The three reports of the module docstring for one encoder's ``params``."""
     model, r = make_model(config), config.resolution
 
     @jax.jit
