@@ -29,6 +29,11 @@ neighbour, and reports:
   rests on the positional part of the keys, not how to train without it. Both arms are
   scored by the same function, so the as-trained arm encodes the frames once more.
 
+For an encoder whose keys are computed without the position embedding (``slot_keys=
+"content"``), the stages above are the values' stream, and the keys' own stream is reported
+too (:data:`CONTENT_STAGES`: the CNN's output before the embedding, the MLP's and slot
+attention's LayerNorm on it).
+
 ``--random-init`` adds, for each encoder, the same numbers for freshly initialised
 parameters of its config (seed 1): what training changed.
 """
@@ -60,6 +65,11 @@ STAGES = (("cnn_with_position", ("cnn",)), ("input_norm", ("input_norm",)),
           ("slot_attention_norm", ("slot_attention", "norm_inputs")),
           ("keys", ("slot_attention", "project_k")),
           ("values", ("slot_attention", "project_v")))
+#: the stages an encoder with ``slot_keys="content"`` adds: the keys' own stream, without the
+#: position embedding (name, module path, which call of the module, which element of a
+#: tuple output); the stages above are then the values' stream
+CONTENT_STAGES = (("cnn_content", ("cnn",), 0, 1), ("input_mlp_content", ("input_mlp_out",), 1, 0),
+                  ("slot_attention_norm_keys", ("slot_attention", "norm_inputs"), 1, 0))
 
 
 def variance_explained(values: np.ndarray, groups: np.ndarray) -> float:
@@ -110,6 +120,14 @@ def cosine_by_distance(keys: np.ndarray, ids: np.ndarray, resolution: int, pairs
             for (lo, hi), d in sums.items()}
 
 
+def stages_of(config) -> list:
+    """``(name, module path, call, tuple element)`` of every stage reported for ``config``:
+    :data:`STAGES` (first call, first element), and :data:`CONTENT_STAGES` too when its keys
+    are computed without the position embedding."""
+    stages = [(name, path, 0, 0) for name, path in STAGES]
+    return stages + list(CONTENT_STAGES) if config.slot_keys == "content" else stages
+
+
 def key_sources(config, params, frames: np.ndarray, masks: np.ndarray,
                 batch: int = 64) -> dict:
     """The three reports of the module docstring for one encoder's ``params``."""
@@ -122,17 +140,19 @@ def key_sources(config, params, frames: np.ndarray, masks: np.ndarray,
                                capture_intermediates=True, mutable=["intermediates"])
         inter = state["intermediates"]["encoder"]
         out = {}
-        for name, path in STAGES:
+        for name, path, call, element in stages_of(config):
             node = inter
             for part in path:
                 node = node[part]
-            out[name] = node["__call__"][0].reshape(frames.shape[0], r * r, -1)
+            value = node["__call__"][call]
+            value = value[element] if isinstance(value, tuple) else value
+            out[name] = value.reshape(frames.shape[0], r * r, -1)
         return out
 
     parts = [jax.tree.map(lambda a: np.asarray(a, np.float32),
                           features(params, frames[i:i + batch]))
              for i in range(0, len(frames), batch)]
-    stages = {name: np.concatenate([p[name] for p in parts]) for name, _ in STAGES}
+    stages = {name: np.concatenate([p[name] for p in parts]) for name, *_ in stages_of(config)}
     keys, n = stages["keys"], len(frames)
     src = (np.arange(r) * masks.shape[1]) // r  # nearest neighbour, mask -> R x R
     ids = np.asarray(masks)[:, src][:, :, src].reshape(n, r * r).astype(np.int64)

@@ -101,6 +101,13 @@ class SlateConfig:
     #: the slots before it, with the initial slots straight through; Chang et al. 2022, and
     #: BO-QSA's form), said to train more stably and bind objects better.
     slot_grad: Literal["full", "implicit"] = static("full")
+    #: What slot attention's keys are computed from. ``"position"`` (the paper's): the CNN
+    #: features with the position embedding added, as its values. ``"content"``: the same
+    #: features without it (the same LayerNorm and MLP, applied a second time), so that a
+    #: pixel goes to a slot by what is there, not where; the values keep the position, which
+    #: the decoder needs. A departure from the paper, for issue 5: the trained keys of the
+    #: paper's recipe carry mostly position (``experiments.slot_key_sources``).
+    slot_keys: Literal["position", "content"] = static("position")
     cnn_channels: int = static(64)
     cnn_layers: int = static(4)
     cnn_kernel: int = static(5)
@@ -429,6 +436,9 @@ class CNNEncoder(nn.Module):
     group_norm: bool = True
     torch_pos_init: bool = False  # torch's Conv2d default init for the position embedding
     dtype: Any = jnp.float32  # the convolutions' arithmetic; the output is float32
+    #: True: return ``(features + position embedding, features)``, the second for keys that
+    #: see no position (``SlateConfig.slot_keys == "content"``).
+    with_content: bool = False
 
     @nn.compact
     def __call__(self, images):
@@ -443,7 +453,8 @@ class CNNEncoder(nn.Module):
             init = dict(kernel_init=_uniform(0.5), bias_init=_uniform(0.5))
         else:
             init = dict(kernel_init=_xavier)
-        return x + nn.Dense(self.channels, name="pos_embed", **init)(ramps)
+        positioned = x + nn.Dense(self.channels, name="pos_embed", **init)(ramps)
+        return (positioned, x) if self.with_content else positioned
 
 
 class TorchGRUCell(nn.Module):
@@ -475,6 +486,8 @@ class SlotAttention(nn.Module):
     ``inputs: [B, N, F]``, ``slots: [B, K, D]`` (their initial values), ``iterations``
     (optional int ``[B]``, each in ``[1, num_iterations]``: image b's slots stop changing
     after ``iterations[b]`` iterations, and its attention is that of its last one)
+    ``key_inputs`` (optional ``[B, N, F]``): what the keys are computed from, through the same
+    LayerNorm (default: ``inputs``, which the values always come from)
     -> ``(slots [B, K, D], attention [B, K, N])``.
 
     Keys are scaled by ``(D / heads) ** -0.5``; the softmax runs over slots (and heads jointly);
@@ -498,11 +511,13 @@ class SlotAttention(nn.Module):
     implicit_grad: bool = False
 
     @nn.compact
-    def __call__(self, inputs, slots, iterations=None):
+    def __call__(self, inputs, slots, iterations=None, key_inputs=None):
         b, n, _ = inputs.shape
         k_slots, d, h = slots.shape[1], self.slot_size, self.num_heads
-        inputs = nn.LayerNorm(epsilon=LN_EPS, name="norm_inputs")(inputs)
-        keys = nn.Dense(d, use_bias=False, kernel_init=_xavier, name="project_k")(inputs)
+        norm_inputs = nn.LayerNorm(epsilon=LN_EPS, name="norm_inputs")
+        inputs = norm_inputs(inputs)
+        key_inputs = inputs if key_inputs is None else norm_inputs(key_inputs)
+        keys = nn.Dense(d, use_bias=False, kernel_init=_xavier, name="project_k")(key_inputs)
         values = nn.Dense(d, use_bias=False, kernel_init=_xavier, name="project_v")(inputs)
         keys = keys.reshape(b, n, h, d // h) * (d // h) ** -0.5
         values = values.reshape(b, n, h, d // h)
@@ -570,17 +585,26 @@ class SlotEncoder(nn.Module):
     preinit_iterations: int = 0  # SlateConfig.preinit_iterations
     conv_dtype: Any = jnp.float32  # SlateConfig.conv_dtype
     implicit_grad: bool = False  # SlateConfig.slot_grad == "implicit"
+    content_keys: bool = False  # SlateConfig.slot_keys == "content"
 
     @nn.compact
     def __call__(self, images, init_slots=None, reinit=None, fresh=None):
         ocrl = self.variant == "ocrl"
         x = CNNEncoder(self.cnn_channels, self.cnn_layers, self.cnn_kernel, self.group_norm,
-                       torch_pos_init=ocrl, dtype=self.conv_dtype, name="cnn")(images)
+                       torch_pos_init=ocrl, dtype=self.conv_dtype,
+                       with_content=self.content_keys, name="cnn")(images)
+        x, content = x if self.content_keys else (x, None)
         b = x.shape[0]
-        x = x.reshape(b, -1, x.shape[-1])
-        x = nn.LayerNorm(epsilon=LN_EPS, name="input_norm")(x)
-        x = nn.Dense(self.cnn_channels, kernel_init=_kaiming, name="input_mlp_in")(x)
-        x = nn.Dense(self.cnn_channels, kernel_init=_xavier, name="input_mlp_out")(nn.relu(x))
+        input_norm = nn.LayerNorm(epsilon=LN_EPS, name="input_norm")
+        mlp_in = nn.Dense(self.cnn_channels, kernel_init=_kaiming, name="input_mlp_in")
+        mlp_out = nn.Dense(self.cnn_channels, kernel_init=_xavier, name="input_mlp_out")
+
+        def features(x):
+            x = input_norm(x.reshape(b, -1, x.shape[-1]))
+            return mlp_out(nn.relu(mlp_in(x)))
+
+        x = features(x)
+        key_inputs = None if content is None else features(content)
         # torch's xavier_uniform on a (1, 1, D) parameter: bound sqrt(6 / (D + D)).
         init = _uniform(math.sqrt(3.0 / self.slot_size))
         mu = self.param("slot_mu", init, (1, 1, self.slot_size))
@@ -610,7 +634,7 @@ class SlotEncoder(nn.Module):
                                            self.num_iterations, iterations)
         return SlotAttention(self.slot_size, self.mlp_hidden, steps, self.num_heads,
                              self.epsilon, torch_gru=ocrl, implicit_grad=self.implicit_grad,
-                             name="slot_attention")(x, slots, iterations)
+                             name="slot_attention")(x, slots, iterations, key_inputs)
 
 
 class MultiHeadAttention(nn.Module):
@@ -760,7 +784,8 @@ class Slate(nn.Module):
                                    c.cnn_channels, c.cnn_layers, c.cnn_kernel,
                                    c.conv_group_norm, c.encoder_variant,
                                    c.preinit_iterations, conv_dtype,
-                                   c.slot_grad == "implicit")
+                                   c.slot_grad == "implicit",
+                                   c.slot_keys == "content")
         self.slot_proj = nn.Dense(c.d_model, use_bias=False, kernel_init=_xavier)
         self.decoder = TokenDecoder(c.vocab_size, c.token_grid ** 2, c.d_model,
                                     c.decoder_blocks, c.decoder_heads, c.ffn_multiplier,

@@ -246,6 +246,37 @@ def test_implicit_slot_gradient_is_the_last_iterations_from_the_slots_before_it(
         SlateConfig(slot_grad="bogus").validate()
 
 
+def test_content_keys_see_no_position_and_default_keys_do():
+    # slot_keys="content": slot attention's keys come from the CNN features before the
+    # position embedding is added, so with one iteration (whose attention depends only on
+    # the keys and the initial slots) changing the embedding's parameters leaves the
+    # attention as it was. The paper's keys ("position") see it. Both share one parameter tree.
+    images = jax.random.uniform(jax.random.key(0), (2, 16, 16, 3))
+    rngs = {"slots": jax.random.key(1)}
+    trees = {}
+    for keys in ("position", "content"):
+        config = dataclasses.replace(slate_support.config(), slot_keys=keys, num_iterations=1)
+        model = make_model(config)
+        params = init_params(config, jax.random.key(2))
+        trees[keys] = jax.tree_util.tree_structure(params)
+        moved = jax.tree_util.tree_map(lambda x: x, params)
+        embed = moved["params"]["encoder"]["cnn"]["pos_embed"]
+        # Random, not constant: the four ramps sum to 2 everywhere, and LayerNorm removes a
+        # shift shared by every channel.
+        embed["kernel"] = embed["kernel"] + jax.random.normal(jax.random.key(3),
+                                                              embed["kernel"].shape)
+        attention = [model.apply(p, images, method=model.encode, rngs=rngs)[1]
+                     for p in (params, moved)]
+        assert attention[0].shape == (2, config.num_slots, 16 * 16)
+        if keys == "content":
+            np.testing.assert_array_equal(attention[0], attention[1])
+        else:
+            assert float(jnp.abs(attention[0] - attention[1]).max()) > 1e-3
+    assert trees["position"] == trees["content"]
+    with pytest.raises(ValueError, match="slot_keys='where' is not one of"):
+        SlateConfig(slot_keys="where").validate()
+
+
 def test_preprocess_resizes_uint8_to_unit_floats():
     frames = np.full((2, 50, 50, 3), 255, np.uint8)
     frames[:, :, :25] = 0

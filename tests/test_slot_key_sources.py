@@ -81,3 +81,24 @@ def test_keys_offset_reaches_the_keys(tmp_path):
     ramp = np.repeat(np.linspace(-50.0, 50.0, config.resolution), config.resolution)
     offset = ramp[:, None] * np.ones((1, d))
     assert ks.keys_offset_fg_ari(config, params, frames, masks, offset) != plain
+
+
+def test_content_key_encoder_reports_both_streams(tmp_path):
+    # slot_keys="content": the keys come from a stream without the position embedding; the
+    # report adds that stream's stages, and its CNN stage is the CNN's output before the
+    # embedding is added (so the two CNN stages differ, and the content one sees no ramps).
+    config, params = load_params("tests/data/slate_navigation5x5_quick_v1")
+    config = dataclasses.replace(config, val_frames=8, slot_keys="content")
+    data = load_val_frames(config, str(tmp_path / "data"), verbose=False)
+    assert [s[0] for s in ks.stages_of(config)] == (
+        [name for name, _ in ks.STAGES] + [name for name, *_ in ks.CONTENT_STAGES])
+    row = ks.key_sources(config, params, data.frames, data.masks)
+    shares = row["variance_explained"]
+    assert list(shares) == [s[0] for s in ks.stages_of(config)]
+    assert shares["cnn_content"] != shares["cnn_with_position"]
+    # The same parameters with the paper's keys: the keys' shares differ from the content ones.
+    paper = ks.key_sources(dataclasses.replace(config, slot_keys="position"), params,
+                           data.frames, data.masks)
+    assert list(paper["variance_explained"]) == [name for name, _ in ks.STAGES]
+    assert paper["variance_explained"]["keys"] != shares["keys"]
+    assert paper["variance_explained"]["cnn_with_position"] == shares["cnn_with_position"]
