@@ -200,3 +200,49 @@ def kernel_ops(hlo_text: str) -> dict[str, int]:
             if op not in _NO_KERNEL:
                 counts[op] = counts.get(op, 0) + 1
     return dict(sorted(counts.items(), key=lambda kv: -kv[1])) | {"total": sum(counts.values())}
+
+
+def slate_run_parser(description: str, min_frames: int = 1):
+    """The arguments of a diagnostic over SLATE run folders and their held-out frames:
+    ``--run-dirs`` (default: the Navigation5x5 paper checkpoint), ``--frames``, ``--data-root``
+    and ``--out``. Returns ``(parser, parse)``; ``parse(argv)`` checks ``--frames`` against
+    ``min_frames``."""
+    import argparse
+    import os
+
+    parser = argparse.ArgumentParser(description=description)
+    parser.add_argument("--run-dirs", nargs="+", default=None,
+                        help="SLATE run folders (default: the Navigation5x5 paper checkpoint)")
+    parser.add_argument("--frames", type=int, default=256,
+                        help="held-out frames (a set of this size, collected when absent)")
+    parser.add_argument("--data-root", default=os.path.join("data", "slate"))
+    parser.add_argument("--out", default=None)
+
+    def parse(argv):
+        args = parser.parse_args(argv)
+        if args.frames < min_frames:
+            parser.error(f"--frames={args.frames} must be at least {min_frames}")
+        return args
+
+    return parser, parse
+
+
+def slate_runs_with_masks(parser, args):
+    """For each of ``args.run_dirs`` (or the Navigation5x5 paper checkpoint): ``(run_dir,
+    config, params, frames, masks)`` with the first ``args.frames`` held-out frames and their
+    object-id masks (numpy; collected when absent). A task whose frames have no masks stops
+    ``parser`` with an error naming the run."""
+    import dataclasses
+
+    import numpy as np
+
+    from roca_jax.pretrain import find_checkpoint, load_params, load_val_frames
+
+    for run_dir in args.run_dirs or [find_checkpoint("navigation5x5", "paper")]:
+        config, params = load_params(run_dir)
+        config = dataclasses.replace(config, val_frames=args.frames)
+        data = load_val_frames(config, args.data_root)
+        if data.masks is None:
+            parser.error(f"{run_dir}: the held-out frames of {config.task} have no "
+                         "object-id masks")
+        yield run_dir, config, params, np.asarray(data.frames), np.asarray(data.masks)

@@ -40,10 +40,7 @@ parameters of its config (seed 1): what training changed.
 
 from __future__ import annotations
 
-import argparse
-import dataclasses
 import datetime
-import os
 import sys
 
 import flax.linen as nn
@@ -51,9 +48,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments.common import write_result
+from experiments.common import slate_run_parser, slate_runs_with_masks, write_result
 from roca_jax.fg_ari import fg_ari, object_binding
-from roca_jax.pretrain import find_checkpoint, load_params, load_val_frames
 from roca_jax.slate import Slate, attention_labels, init_params, make_model, preprocess
 
 #: distance bands (in pixels of the encoder's grid) of ``cosine_by_distance``
@@ -211,27 +207,12 @@ def keys_offset_fg_ari(config, params, frames: np.ndarray, masks: np.ndarray,
 
 
 def main(argv=None) -> dict:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--run-dirs", nargs="+", default=None,
-                        help="SLATE run folders (default: the Navigation5x5 paper checkpoint)")
+    parser, parse = slate_run_parser(__doc__.splitlines()[0], min_frames=2)
     parser.add_argument("--random-init", action="store_true",
                         help="also each config with freshly initialised parameters")
-    parser.add_argument("--frames", type=int, default=256,
-                        help="held-out frames (a set of this size, collected when absent)")
-    parser.add_argument("--data-root", default=os.path.join("data", "slate"))
-    parser.add_argument("--out", default=None)
-    args = parser.parse_args(argv)
-    if args.frames < 2:
-        parser.error(f"--frames={args.frames} must be at least 2")
+    args = parse(argv)
     rows = []
-    for run_dir in args.run_dirs or [find_checkpoint("navigation5x5", "paper")]:
-        config, params = load_params(run_dir)
-        config = dataclasses.replace(config, val_frames=args.frames)
-        data = load_val_frames(config, args.data_root)
-        if data.masks is None:
-            parser.error(f"{run_dir}: the held-out frames of {config.task} have no "
-                         "object-id masks")
-        frames, masks = np.asarray(data.frames), np.asarray(data.masks)
+    for run_dir, config, params, frames, masks in slate_runs_with_masks(parser, args):
         variants = [("trained", params)]
         if args.random_init:
             variants.append(("random_init", init_params(config, jax.random.key(1))))
