@@ -246,3 +246,14 @@ def slate_runs_with_masks(parser, args):
             parser.error(f"{run_dir}: the held-out frames of {config.task} have no "
                          "object-id masks")
         yield run_dir, config, params, np.asarray(data.frames), np.asarray(data.masks)
+
+
+def masks_at_resolution(masks, resolution: int):
+    """Object ids ``masks [N, H, W]`` taken to ``[N, resolution, resolution]`` by nearest
+    neighbour (numpy): the ids of an encoder's pixel grid."""
+    import numpy as np
+
+    masks = np.asarray(masks)
+    rows = (np.arange(resolution) * masks.shape[1]) // resolution
+    cols = (np.arange(resolution) * masks.shape[2]) // resolution
+    return masks[:, rows][:, :, cols]

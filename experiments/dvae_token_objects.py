@@ -41,7 +41,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments.common import slate_run_parser, slate_runs_with_masks, write_result
+from experiments.common import (
+    masks_at_resolution,
+    slate_run_parser,
+    slate_runs_with_masks,
+    write_result,
+)
+from roca_jax.fg_ari import majority_slots, touching_matrix
 from roca_jax.slate import Slate, attention_labels, make_model, preprocess
 
 #: a token's patch is an object's when that object covers at least this share of it
@@ -56,8 +62,7 @@ def patch_labels(masks: np.ndarray, resolution: int, patch: int = 4) -> tuple:
     if masks.ndim != 3 or resolution % patch:
         raise ValueError(f"masks {masks.shape} must be [N, H, W] and resolution={resolution} "
                          f"a multiple of patch={patch}")
-    src = (np.arange(resolution) * masks.shape[1]) // resolution
-    ids = masks[:, src][:, :, (np.arange(resolution) * masks.shape[2]) // resolution]
+    ids = masks_at_resolution(masks, resolution)
     n, g = len(ids), resolution // patch
     cells = ids.reshape(n, g, patch, g, patch).transpose(0, 1, 3, 2, 4).reshape(n, g, g, -1)
     counts = np.stack([(cells == k).sum(-1) for k in range(int(ids.max()) + 1)], -1)
@@ -95,30 +100,28 @@ def pairs_sharing_a_slot(labels: np.ndarray, ids: np.ndarray, object_token: dict
     """``labels [N, H, W]`` (slot per pixel), ``ids [N, H, W]`` (object id per pixel, 0 the
     background), ``object_token`` (id -> its token) -> ``{group: {"pairs", "share"}}`` over
     every pair of objects present in a frame, grouped as ``"touching"``/``"apart"`` (a
-    4-neighbour pixel pair of the two) and ``"same token"``/``"different token"``; ``share``
-    is the fraction of the group's pairs whose majority slots are the same."""
+    4-neighbour pixel pair of the two, :func:`~roca_jax.fg_ari.touching_matrix`) and ``"same
+    token"``/``"different token"``; ``share`` is the fraction of the group's pairs whose
+    majority slots (:func:`~roca_jax.fg_ari.majority_slots`) are the same."""
     labels, ids = np.asarray(labels), np.asarray(ids)
     if labels.shape != ids.shape or ids.ndim != 3:
         raise ValueError(f"labels {labels.shape} and ids {ids.shape} must both be [N, H, W]")
-    counts: dict = {}
-    for lab, obj in zip(labels, ids, strict=True):
-        present = [k for k in np.unique(obj) if k > 0]
-        major = {k: int(np.bincount(lab[obj == k], minlength=num_slots).argmax())
-                 for k in present}
-        touching = set()
-        for a, b in ((obj[:, 1:], obj[:, :-1]), (obj[1:, :], obj[:-1, :])):
-            edge = (a != b) & (a > 0) & (b > 0)
-            touching.update(zip(np.minimum(a, b)[edge].tolist(), np.maximum(a, b)[edge].tolist(),
-                                strict=True))
-        for x, i in enumerate(present):
-            for j in present[x + 1:]:
-                group = (("touching" if (int(i), int(j)) in touching else "apart") + ", "
-                         + ("same token" if object_token.get(int(i)) == object_token.get(int(j))
-                            else "different token"))
-                c = counts.setdefault(group, [0, 0])
-                c[0] += int(major[i] == major[j])
-                c[1] += 1
-    return {g: {"pairs": n, "share": round(same / n, 4)} for g, (same, n) in sorted(counts.items())}
+    num_ids = int(ids.max()) + 1
+    slot, present = (np.asarray(a) for a in majority_slots(labels, ids, num_slots, num_ids))
+    touch = np.asarray(touching_matrix(ids, num_ids))
+    token = np.array([object_token.get(k, -1) for k in range(num_ids)])  # -1: no token
+    i, j = np.triu_indices(num_ids, k=1)
+    both = present[:, i] & present[:, j]  # [N, pairs]
+    same_slot = slot[:, i] == slot[:, j]
+    same_token = np.broadcast_to(token[i] == token[j], both.shape)
+    counts = {}
+    for near, near_name in ((True, "touching"), (False, "apart")):
+        for same, same_name in ((True, "same token"), (False, "different token")):
+            sel = both & (touch[:, i, j] == near) & (same_token == same)
+            if sel.any():
+                counts[f"{near_name}, {same_name}"] = {
+                    "pairs": int(sel.sum()), "share": round(float(same_slot[sel].mean()), 4)}
+    return dict(sorted(counts.items()))
 
 
 def token_report(config, params, frames: np.ndarray, masks: np.ndarray,
@@ -127,12 +130,16 @@ def token_report(config, params, frames: np.ndarray, masks: np.ndarray,
     model, r, v = make_model(config), config.resolution, config.vocab_size
 
     @jax.jit
-    def log_probs(params, frames):
-        return model.apply(params, preprocess(frames, r),
-                           method=lambda m, x: m.dvae.encode(x))
+    def dvae_pass(params, frames):  # the frames as encoded, their log-probabilities, and
+        x = preprocess(frames, r)   # the decoding of their one-hot argmax tokens
+        lp = model.apply(params, x, method=lambda m, x: m.dvae.encode(x))
+        z = jax.nn.one_hot(jnp.argmax(lp, -1), v)
+        return x, lp, model.apply(params, z, method=lambda m, z: m.dvae.decode(z))
 
-    lp = np.concatenate([np.asarray(log_probs(params, frames[i:i + batch]))
-                         for i in range(0, len(frames), batch)]).reshape(-1, v)
+    parts = [[np.asarray(a) for a in dvae_pass(params, frames[i:i + batch])]
+             for i in range(0, len(frames), batch)]
+    x, lp, y = (np.concatenate([p[j] for p in parts]) for j in range(3))
+    lp, y = lp.reshape(-1, v), np.clip(y, 0.0, 1.0)
     major, share = (a.reshape(-1) for a in patch_labels(masks, r))
     probs, argmax = np.exp(lp), lp.argmax(-1)
     fg = (major > 0) & (share >= MAJORITY)
@@ -162,19 +169,7 @@ def token_report(config, params, frames: np.ndarray, masks: np.ndarray,
                                 for t in np.argsort(-table[:, k])[:4] if table[t, k] > 0]}
         for k in range(1, table.shape[1]) if table[:, k].sum() > 0}
     object_token = {int(k): o["top_tokens"][0][0] for k, o in out["per_object"].items()}
-
-    @jax.jit
-    def decode_argmax(params, frames):
-        x = preprocess(frames, r)
-        z = jax.nn.one_hot(jnp.argmax(model.apply(params, x, method=lambda m, x:
-                                                  m.dvae.encode(x)), -1), v)
-        return x, model.apply(params, z, method=lambda m, z: m.dvae.decode(z))
-
-    pairs = [decode_argmax(params, frames[i:i + batch]) for i in range(0, len(frames), batch)]
-    x = np.concatenate([np.asarray(p[0]) for p in pairs])
-    y = np.clip(np.concatenate([np.asarray(p[1]) for p in pairs]), 0.0, 1.0)
-    src = (np.arange(r) * masks.shape[1]) // r
-    ids = np.asarray(masks)[:, src][:, :, (np.arange(r) * masks.shape[2]) // r]
+    ids = masks_at_resolution(masks, r)
     out["colour_from_argmax_tokens"] = {
         str(k): {"frames": [round(float(c), 1) for c in x[ids == k].mean(0) * 255],
                  "decoded": [round(float(c), 1) for c in y[ids == k].mean(0) * 255],

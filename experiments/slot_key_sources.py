@@ -48,7 +48,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments.common import slate_run_parser, slate_runs_with_masks, write_result
+from experiments.common import (
+    masks_at_resolution,
+    slate_run_parser,
+    slate_runs_with_masks,
+    write_result,
+)
 from roca_jax.fg_ari import fg_ari, object_binding
 from roca_jax.slate import Slate, attention_labels, init_params, make_model, preprocess
 
@@ -150,8 +155,7 @@ def key_sources(config, params, frames: np.ndarray, masks: np.ndarray,
              for i in range(0, len(frames), batch)]
     stages = {name: np.concatenate([p[name] for p in parts]) for name, *_ in stages_of(config)}
     keys, n = stages["keys"], len(frames)
-    src = (np.arange(r) * masks.shape[1]) // r  # nearest neighbour, mask -> R x R
-    ids = np.asarray(masks)[:, src][:, :, src].reshape(n, r * r).astype(np.int64)
+    ids = masks_at_resolution(masks, r).reshape(n, r * r).astype(np.int64)
     position = np.broadcast_to(np.arange(r * r), (n, r * r)).reshape(-1)
     flat_ids = ids.reshape(-1)
     shares = {}

@@ -113,13 +113,10 @@ def _object_slot_counts(labels, ids, num_slots: int, num_ids: int):
     return counts, present
 
 
-def touching_pairs(ids: jax.Array, num_ids: int, background: int = 0) -> jax.Array:
-    """Pairs of distinct objects that touch, per image: ``ids`` int ``[B, H, W]`` (ground-truth
-    id per pixel) -> int32 ``[B]``, the number of unordered id pairs ``(i, j)``, ``i != j``,
-    neither ``background``, with a pixel of ``i`` next to a pixel of ``j`` (4-neighbourhood).
-
-    On grid worlds objects in neighbouring cells touch; slot attention tends to merge touching
-    objects, so FG-ARI split by this count tells merging apart from other failures."""
+def touching_matrix(ids: jax.Array, num_ids: int) -> jax.Array:
+    """Which ids touch, per image: ``ids`` int ``[B, H, W]`` -> bool ``[B, num_ids,
+    num_ids]``, symmetric, True at ``(i, j)``, ``i != j``, where a pixel of ``i`` is next to a
+    pixel of ``j`` (4-neighbourhood). The background is an id like any other here."""
     if ids.ndim != 3:
         raise ValueError(f"ids must be [B, H, W], got shape {ids.shape}")
 
@@ -130,9 +127,20 @@ def touching_pairs(ids: jax.Array, num_ids: int, background: int = 0) -> jax.Arr
 
     adj = adjacency(ids[:, :, 1:], ids[:, :, :-1]) + adjacency(ids[:, 1:, :], ids[:, :-1, :])
     adj = adj + jnp.swapaxes(adj, 1, 2)
+    return (adj > 0) & ~jnp.eye(num_ids, dtype=bool)
+
+
+def touching_pairs(ids: jax.Array, num_ids: int, background: int = 0) -> jax.Array:
+    """Pairs of distinct objects that touch, per image: ``ids`` int ``[B, H, W]`` (ground-truth
+    id per pixel) -> int32 ``[B]``, the number of unordered id pairs ``(i, j)``, ``i != j``,
+    neither ``background``, with a pixel of ``i`` next to a pixel of ``j`` (4-neighbourhood).
+
+    On grid worlds objects in neighbouring cells touch; slot attention tends to merge touching
+    objects, so FG-ARI split by this count tells merging apart from other failures."""
+    touch = touching_matrix(ids, num_ids)
     real = jnp.arange(num_ids) != background
     upper = jnp.triu(jnp.ones((num_ids, num_ids), bool), k=1) & real[:, None] & real[None, :]
-    return jnp.sum((adj > 0) & upper, axis=(1, 2)).astype(jnp.int32)
+    return jnp.sum(touch & upper, axis=(1, 2)).astype(jnp.int32)
 
 
 def slot_stability(labels_t, ids_t, labels_next, ids_next, num_slots: int, num_ids: int):

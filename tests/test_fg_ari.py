@@ -15,6 +15,7 @@ from roca_jax.fg_ari import (
     object_binding,
     ocrl_ari,
     slot_stability,
+    touching_matrix,
     touching_pairs,
 )
 from roca_jax.slate import attention_labels
@@ -176,6 +177,11 @@ def test_touching_pairs_counts_each_pair_of_neighbouring_objects_once():
     assert int(touching_pairs(jnp.asarray(ids[:1]), 5, background=4)[0]) == 5
     with pytest.raises(ValueError, match=r"\[B, H, W\], got shape \(3, 4\)"):
         touching_pairs(jnp.asarray(ids[0]), 5)
+    # The matrix behind the count: image 0's touching ids, the background among them.
+    touch = np.asarray(touching_matrix(jnp.asarray(ids[:1]), 5))[0]
+    assert touch.tolist() == (touch.T).tolist() and not touch.diagonal().any()
+    assert sorted((i, j) for i, j in zip(*np.nonzero(touch), strict=True) if i < j) == [
+        (0, 1), (0, 2), (0, 3), (0, 4), (1, 2), (2, 3)]
 
 
 def all_pixel_ari(pred, true):
