@@ -12,7 +12,7 @@ recorded, or the task's committed one when that folder is not on this machine, s
 restores the policies and plays ``--episodes`` greedy episodes and as many with sampled
 actions per member, with the training loop's own evaluation (``Trainer.evaluate``, or the
 OCRL loop's), plus ``--unseen-episodes`` with unseen distractor colours for Object Reaching
-(the paper's 100; not for OCRL, whose loop does not play them). ``--checkpoint`` takes the
+(the paper's 100, for every ALGO). ``--checkpoint`` takes the
 policies from the newest training checkpoint instead, for a run that was stopped before its
 end. The same run, seed and episode counts give the same numbers on the same device.
 
@@ -127,7 +127,7 @@ def ppo_setup(saved: dict, config, env, env_params, slate_dir, run_dir: str,
               from_checkpoint: bool):
     """For an ``ocrl`` run: ``(evaluate, stacked PPO parameters, step, seeds, points)``,
     with the run's own PPO settings and the training loop's greedy and sampled evaluation
-    (no unseen-colour episodes: the OCRL loop does not play them)."""
+    (and, on Object Reaching, its unseen-colour episodes)."""
     from roca_jax import ocrl_cli, ppo
 
     ppo_config = ocrl_cli.make_ppo_config(config, ocrl_cli.saved_ppo_fields(saved))

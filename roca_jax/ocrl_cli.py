@@ -34,7 +34,7 @@ import numpy as np
 from roca_jax import ppo
 from roca_jax.checkpoint import Checkpointer, save_policy
 from roca_jax.cli import host_cpu, parse_overrides
-from roca_jax.evaluation import run_encoded_episodes
+from roca_jax.evaluation import run_encoded_episodes, unseen_distractor_colors
 from roca_jax.run_log import RunLog, plot_curve
 
 
@@ -79,10 +79,16 @@ def schedule(config, ppo_config) -> tuple[int, int]:
 def make_evaluate(env, env_params, config, model, encode_fn):
     """``evaluate(params, key) -> metrics``: ``eval_episodes`` greedy episodes (the most
     probable action, or the clipped mean) and as many with sampled actions, encoded frame by
-    frame, for one member's PPO parameters; the figures the training loop logs."""
+    frame, for one member's PPO parameters; the figures the training loop logs. Object
+    Reaching also plays ``unseen_eval_episodes`` greedy episodes with distractor colours
+    never seen in training (``eval_success_unseen``), as the SAC trainer does."""
     space = env.action_space(env_params)
 
-    def episodes(params, key, greedy):
+    unseen = unseen_distractor_colors(env_params)
+    unseen_params = (env_params.replace(distractor_colors=unseen)
+                     if unseen is not None and config.unseen_eval_episodes > 0 else None)
+
+    def episodes(params, key, greedy, count, params_env=env_params):
         def observe(k, obs, state, prev):
             del prev
             return encode_fn(obs, state, k)
@@ -94,17 +100,26 @@ def make_evaluate(env, env_params, config, model, encode_fn):
             action = ppo._sample(policy, k, model.discrete)
             return action if model.discrete else jnp.clip(action, space.low, space.high)
 
-        return run_encoded_episodes(env, env_params, observe, act, key, config.eval_episodes,
+        return run_encoded_episodes(env, params_env, observe, act, key, count,
                                     int(env_params.max_steps))
 
     def evaluate(params, key):
         k_greedy, k_sampled = jax.random.split(key)
-        greedy = episodes(params, k_greedy, True)
-        sampled = episodes(params, k_sampled, False)
-        return dict(eval_return=greedy["return"].mean(), eval_return_std=greedy["return"].std(),
-                    eval_success=greedy["success"].mean(),
-                    eval_return_sampled=sampled["return"].mean(),
-                    eval_success_sampled=sampled["success"].mean())
+        greedy = episodes(params, k_greedy, True, config.eval_episodes)
+        sampled = episodes(params, k_sampled, False, config.eval_episodes)
+        metrics = dict(eval_return=greedy["return"].mean(),
+                       eval_return_std=greedy["return"].std(),
+                       eval_success=greedy["success"].mean(),
+                       eval_return_sampled=sampled["return"].mean(),
+                       eval_success_sampled=sampled["success"].mean())
+        if unseen_params is not None:
+            # Its own key, folded from the evaluation's, so that the greedy and sampled
+            # episodes keep the keys they had before this evaluation existed.
+            far = episodes(params, jax.random.fold_in(key, 2), True,
+                           config.unseen_eval_episodes, unseen_params)
+            metrics.update(eval_return_unseen=far["return"].mean(),
+                           eval_success_unseen=far["success"].mean())
+        return metrics
 
     return evaluate
 
@@ -128,7 +143,12 @@ def run(args, config, env, env_params, num_seeds, first_seed, slate_dir, run_dir
     """Train OCRL into ``run_dir`` (checked by :func:`roca_jax.train.main`); returns its
     summary dict. ``t_start``: when the command started (``--time-limit`` counts from it;
     default: now)."""
-    from roca_jax.train import find_or_pretrain_slate, random_policy_return
+    from roca_jax.train import (
+        final_successes,
+        find_or_pretrain_slate,
+        random_policy_return,
+        success_line,
+    )
 
     t_start = time.perf_counter() if t_start is None else t_start
     overrides = parse_overrides(args.ppo_set, error)
@@ -226,11 +246,17 @@ def run(args, config, env, env_params, num_seeds, first_seed, slate_dir, run_dir
     rows = log.rows()
     plot_curve(rows, os.path.join(run_dir, "eval_curve.png"),
                f"OCRL ({config.obs_mode}) {config.task} ({num_seeds} seeds)", baseline)
-    final = np.array([r["eval_return"] for r in rows if r["chunk"] == num_evals])
+    last = [r for r in rows if r["chunk"] == num_evals]
+    final = np.array([r["eval_return"] for r in last])
     summary = {"task": config.task, "obs_mode": config.obs_mode, "algo": "ocrl",
                "final_eval_return_mean": float(final.mean()),
                "final_eval_return_std": float(final.std()),
                "random_policy_return": baseline, "run_dir": run_dir}
+    for name, values in final_successes(last).items():
+        summary[f"final_{name}_mean"] = float(values.mean())
+        summary[f"final_{name}_std"] = float(values.std())
     print(f"final evaluation return {final.mean():+.3f} +- {final.std():.3f} over "
           f"{num_seeds} seed(s); uniform random policy {baseline:+.3f}")
+    if "final_eval_success_mean" in summary:
+        print(success_line(summary, config))
     return summary

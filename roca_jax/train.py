@@ -465,9 +465,7 @@ def main(argv=None) -> dict:
                "final_eval_return_mean": float(np.mean(final)),
                "final_eval_return_std": float(np.std(final)), "random_policy_return": baseline,
                "run_dir": run_dir}
-    successes = {name: np.array([r[name] for r in last])
-                 for name in ("eval_success", "eval_success_unseen")
-                 if all(name in r for r in last)}
+    successes = final_successes(last)
     for name, values in successes.items():
         summary[f"final_{name}_mean"] = float(values.mean())
         summary[f"final_{name}_std"] = float(values.std())
@@ -489,15 +487,28 @@ def main(argv=None) -> dict:
     for label, point in points.items():
         if "final_eval_success_mean" not in point:
             break
-        line = (f"final success rate {label + ': ' if label else ''}"
-                f"{point['final_eval_success_mean']:.3f} +- {point['final_eval_success_std']:.3f}")
-        if "final_eval_success_unseen_mean" in point:
-            line += (f"; with unseen distractor colours "
-                     f"{point['final_eval_success_unseen_mean']:.3f} +- "
-                     f"{point['final_eval_success_unseen_std']:.3f} "
-                     f"({config.unseen_eval_episodes} episodes per seed)")
-        print(line)
+        print(success_line(point, config, label))
     return summary
+
+
+def final_successes(last_rows: list[dict]) -> dict:
+    """``{name: per-seed values}`` of the success rates every final row has:
+    ``eval_success`` and ``eval_success_unseen`` where the task logs them."""
+    return {name: np.array([r[name] for r in last_rows])
+            for name in ("eval_success", "eval_success_unseen")
+            if last_rows and all(name in r for r in last_rows)}
+
+
+def success_line(point: dict, config, label: str = "") -> str:
+    """The closing line of a run with a success rate, from its ``final_*`` figures."""
+    line = (f"final success rate {label + ': ' if label else ''}"
+            f"{point['final_eval_success_mean']:.3f} +- {point['final_eval_success_std']:.3f}")
+    if "final_eval_success_unseen_mean" in point:
+        line += (f"; with unseen distractor colours "
+                 f"{point['final_eval_success_unseen_mean']:.3f} +- "
+                 f"{point['final_eval_success_unseen_std']:.3f} "
+                 f"({config.unseen_eval_episodes} episodes per seed)")
+    return line
 
 
 if __name__ == "__main__":

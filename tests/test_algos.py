@@ -223,6 +223,13 @@ def test_ocrl_from_the_command_line_writes_the_run_folder(tmp_path, capsys):
     rows = [json.loads(line) for line in open(run_dir / "metrics.jsonl")]
     assert [r["env_steps"] for r in rows] == [16, 32, 48]
     assert all(np.isfinite(r["eval_return"]) and np.isfinite(r["value_loss"]) for r in rows)
+    # The closing figures include the success rate, as the SAC trainer's do (no unseen
+    # colours: Navigation has no distractors).
+    assert summary["final_eval_success_mean"] == pytest.approx(rows[-1]["eval_success"])
+    assert summary["final_eval_success_std"] == 0.0 and (
+        "final_eval_success_unseen_mean" not in summary)
+    assert (f"final success rate {rows[-1]['eval_success']:.3f} +- 0.000"
+            in capsys.readouterr().out)
     saved = json.load(open(run_dir / "config.json"))
     assert saved["config"]["algo"] == "ocrl" and saved["host_cpu"] == host_cpu()
     # The finished run's PPO parameters replay with roca_jax.evaluate, as its last

@@ -439,6 +439,34 @@ def test_ocrl_pooling_is_invariant_to_slot_order():
     np.testing.assert_allclose(value_p, value, atol=1e-5)
 
 
+def test_ocrl_evaluation_plays_unseen_colours_on_object_reaching_only():
+    """OCRL's evaluation adds the paper's unseen-colour success on Object Reaching, as the SAC
+    trainer's does, with its own key: the greedy and sampled figures stay what they were."""
+    from roca_jax import ocrl_cli
+    from roca_jax.config import make_config
+
+    def figures(task, unseen_episodes):
+        env, params = envs.make(task, max_steps=3)
+        config = make_config(task, "quick", algo="ocrl", obs_mode="state", eval_episodes=2,
+                             unseen_eval_episodes=unseen_episodes)
+        ppo_config = ppo.PPOConfig(num_envs=2, num_steps=4, num_updates=1, update_epochs=1,
+                                   minibatch_size=4, d_model=8, num_heads=2, ffn_dim=8,
+                                   head_hidden=8)
+        encode = ppo.state_encoder(env, params)
+        train = ppo.make_ppo_train(env, params, ppo_config, encode)
+        init, _ = train.functions()
+        weights = init(jax.random.key(0)).params
+        evaluate = ocrl_cli.make_evaluate(env, params, config, train.model, encode)
+        return {k: float(v) for k, v in _jit(evaluate)(weights, jax.random.key(1)).items()}
+
+    plain, far = figures("ObjectReaching", 0), figures("ObjectReaching", 3)
+    assert set(far) - set(plain) == {"eval_return_unseen", "eval_success_unseen"}
+    assert {k: far[k] for k in plain} == plain
+    assert far["eval_success_unseen"] in (0.0, 1 / 3, 2 / 3, 1.0)  # 3 episodes
+    # Navigation has no distractor colours: no unseen figures, whatever the config says.
+    assert "eval_success_unseen" not in figures("Navigation5x5", 3)
+
+
 def test_ocrl_tiny_train_on_state_vectors():
     env, params = envs.make("Navigation5x5", max_steps=6)
     config = ppo.PPOConfig(num_envs=2, num_steps=8, num_updates=2, update_epochs=2,
