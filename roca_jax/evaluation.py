@@ -179,6 +179,16 @@ def unseen_distractor_colors(params) -> jax.Array | None:
     return jnp.asarray(np.stack(unseen))
 
 
+def unseen_colour_params(params, episodes: int):
+    """``params`` with :func:`unseen_distractor_colors` as the distractor palette, for the
+    ``episodes`` greedy episodes of the out-of-distribution success rate; None when the task
+    has no distractor colours or ``episodes`` is 0."""
+    unseen = unseen_distractor_colors(params)
+    if unseen is None or episodes <= 0:
+        return None
+    return params.replace(distractor_colors=unseen)
+
+
 def uniform_random_policy(env, params) -> Policy:
     space = env.action_space(params)
 

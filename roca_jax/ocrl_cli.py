@@ -34,7 +34,7 @@ import numpy as np
 from roca_jax import ppo
 from roca_jax.checkpoint import Checkpointer, save_policy
 from roca_jax.cli import host_cpu, parse_overrides
-from roca_jax.evaluation import run_encoded_episodes, unseen_distractor_colors
+from roca_jax.evaluation import run_encoded_episodes, unseen_colour_params
 from roca_jax.run_log import RunLog, plot_curve
 
 
@@ -84,9 +84,7 @@ def make_evaluate(env, env_params, config, model, encode_fn):
     never seen in training (``eval_success_unseen``), as the SAC trainer does."""
     space = env.action_space(env_params)
 
-    unseen = unseen_distractor_colors(env_params)
-    unseen_params = (env_params.replace(distractor_colors=unseen)
-                     if unseen is not None and config.unseen_eval_episodes > 0 else None)
+    unseen_params = unseen_colour_params(env_params, config.unseen_eval_episodes)
 
     def episodes(params, key, greedy, count, params_env=env_params):
         def observe(k, obs, state, prev):
@@ -144,6 +142,7 @@ def run(args, config, env, env_params, num_seeds, first_seed, slate_dir, run_dir
     summary dict. ``t_start``: when the command started (``--time-limit`` counts from it;
     default: now)."""
     from roca_jax.train import (
+        final_figures,
         final_successes,
         find_or_pretrain_slate,
         random_policy_return,
@@ -252,9 +251,7 @@ def run(args, config, env, env_params, num_seeds, first_seed, slate_dir, run_dir
                "final_eval_return_mean": float(final.mean()),
                "final_eval_return_std": float(final.std()),
                "random_policy_return": baseline, "run_dir": run_dir}
-    for name, values in final_successes(last).items():
-        summary[f"final_{name}_mean"] = float(values.mean())
-        summary[f"final_{name}_std"] = float(values.std())
+    summary.update(final_figures(final_successes(last)))
     print(f"final evaluation return {final.mean():+.3f} +- {final.std():.3f} over "
           f"{num_seeds} seed(s); uniform random policy {baseline:+.3f}")
     if "final_eval_success_mean" in summary:

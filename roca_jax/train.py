@@ -466,18 +466,10 @@ def main(argv=None) -> dict:
                "final_eval_return_std": float(np.std(final)), "random_policy_return": baseline,
                "run_dir": run_dir}
     successes = final_successes(last)
-    for name, values in successes.items():
-        summary[f"final_{name}_mean"] = float(values.mean())
-        summary[f"final_{name}_std"] = float(values.std())
+    summary.update(final_figures(successes))
     # Per grid point (one point, "", without a sweep): its seeds' final numbers.
-    points = {}
-    for label, index in point_members.items():
-        point = {"final_eval_return_mean": float(final[index].mean()),
-                 "final_eval_return_std": float(final[index].std())}
-        for name, values in successes.items():
-            point[f"final_{name}_mean"] = float(values[index].mean())
-            point[f"final_{name}_std"] = float(values[index].std())
-        points[label] = point
+    points = {label: final_figures({"eval_return": final, **successes}, index)
+              for label, index in point_members.items()}
     if sweep:
         summary["points"] = points
     for label, point in points.items():
@@ -497,6 +489,16 @@ def final_successes(last_rows: list[dict]) -> dict:
     return {name: np.array([r[name] for r in last_rows])
             for name in ("eval_success", "eval_success_unseen")
             if last_rows and all(name in r for r in last_rows)}
+
+
+def final_figures(values: dict, index=slice(None)) -> dict:
+    """``final_{name}_mean`` and ``final_{name}_std`` of each per-seed array in ``values``,
+    over the seeds ``index`` picks (default all)."""
+    out = {}
+    for name, v in values.items():
+        out[f"final_{name}_mean"] = float(v[index].mean())
+        out[f"final_{name}_std"] = float(v[index].std())
+    return out
 
 
 def success_line(point: dict, config, label: str = "") -> str:

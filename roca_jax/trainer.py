@@ -81,7 +81,7 @@ from roca_jax import encoders as enc_lib
 from roca_jax import mlp_models, sparse
 from roca_jax import slate as slate_lib
 from roca_jax.config import TrainConfig
-from roca_jax.evaluation import run_encoded_episodes, unseen_distractor_colors
+from roca_jax.evaluation import run_encoded_episodes, unseen_colour_params
 from roca_jax.losses import (
     Models,
     Transition,
@@ -745,9 +745,8 @@ class Trainer:
             steps = jnp.maximum(jnp.sum(both["length"][:n]), 1)
             for name, total in both["stats"].items():
                 metrics[f"eval_{name}_error"] = jnp.sum(total[:n]) / steps
-        unseen = unseen_distractor_colors(self.env_params)
-        if unseen is not None and self.config.unseen_eval_episodes > 0:
-            params = self.env_params.replace(distractor_colors=unseen)
+        params = unseen_colour_params(self.env_params, self.config.unseen_eval_episodes)
+        if params is not None:
             far = self.episodes(actor_params, k_unseen, self.config.unseen_eval_episodes, True,
                                 params)
             metrics.update(eval_return_unseen=far["return"].mean(),
