@@ -35,9 +35,10 @@ from roca_jax.checkpoint import POLICY_DIR, Checkpointer, open_existing
 from roca_jax.cli import finite_or_none, read_run_config, sweep_members
 from roca_jax.config import TrainConfig, stack_configs
 
-#: The evaluation figures reported, in this order, where the task has them.
+#: The evaluation figures reported, in this order, where the task has them
+#: (``eval_timeout``: the share of greedy episodes that ran to the time limit).
 FIGURES = ("eval_return", "eval_success", "eval_return_sampled", "eval_success_sampled",
-           "eval_return_unseen", "eval_success_unseen")
+           "eval_return_unseen", "eval_success_unseen", "eval_timeout")
 
 
 def parse_args(argv=None):

@@ -12,18 +12,21 @@ Policy = Callable[[jax.Array, jax.Array, object], jax.Array]
 
 
 def _no_tally(n: int):
-    """Per-episode ``(done, return, length, success)`` before the first step."""
-    return (jnp.zeros(n, bool), jnp.zeros(n), jnp.zeros(n, jnp.int32), jnp.zeros(n, bool))
+    """Per-episode ``(done, return, length, success, terminal)`` before the first step."""
+    return (jnp.zeros(n, bool), jnp.zeros(n), jnp.zeros(n, jnp.int32), jnp.zeros(n, bool),
+            jnp.zeros(n, bool))
 
 
 def _tally(tally, reward, terminated, truncated, info):
-    """One step of every episode counted; steps after an episode's end are ignored."""
-    done, ret, length, success = tally
+    """One step of every episode counted; steps after an episode's end are ignored.
+    ``terminal``: the episode ended in a terminal step (not by the time limit)."""
+    done, ret, length, success, terminal = tally
     live = ~done
     ret = ret + jnp.where(live, reward, 0.0)
     length = length + live.astype(jnp.int32)
     success = success | (live & info.get("is_success", jnp.zeros_like(done)))
-    return done | terminated | truncated, ret, length, success
+    terminal = terminal | (live & terminated)
+    return done | terminated | truncated, ret, length, success, terminal
 
 
 def _until_all_done(body, init, key: jax.Array, max_steps: int):
@@ -53,9 +56,11 @@ def run_episodes(env, params, policy: Policy, key: jax.Array, num_episodes: int,
 
     Each environment plays exactly one episode of at most ``max_steps`` steps (default: the
     params' ``max_steps``); steps after its end are ignored. Returns per-episode ``return``,
-    ``length`` and ``success`` arrays of shape ``[num_episodes]``, and ``steps``, how many
-    steps were taken: the longest episode's length, since the run stops once every episode
-    has ended. Jit-compatible when ``max_steps`` is given.
+    ``length``, ``success`` and ``timed_out`` arrays of shape ``[num_episodes]``
+    (``timed_out``: no terminal step ended the episode; it ran to the time limit or to
+    ``max_steps``), and ``steps``, how many steps were taken: the longest episode's length,
+    since the run stops once every episode has ended. Jit-compatible when ``max_steps`` is
+    given.
     """
     if max_steps is None:
         max_steps = int(params.max_steps)
@@ -67,19 +72,19 @@ def run_episodes(env, params, policy: Policy, key: jax.Array, num_episodes: int,
     step = jax.vmap(env.step_env, in_axes=(0, 0, 0, None))
 
     def body(carry, k):
-        obs, state, done, ret, length, success = carry
+        obs, state, *tally = carry
         k_act, k_env = jax.random.split(k)
         action = act(jax.random.split(k_act, num_episodes), obs, state)
         obs, state, reward, terminated, truncated, info = step(
             jax.random.split(k_env, num_episodes), state, action, params
         )
-        done, ret, length, success = _tally((done, ret, length, success), reward,
-                                            terminated, truncated, info)
-        return (obs, state, done, ret, length, success), None
+        return (obs, state, *_tally(tuple(tally), reward, terminated, truncated, info)), None
 
     init = (obs, state, *_no_tally(num_episodes))
-    steps, (_, _, _, ret, length, success) = _until_all_done(body, init, k_run, max_steps)
-    return {"return": ret, "length": length, "success": success, "steps": steps}
+    steps, (_, _, _, ret, length, success, terminal) = _until_all_done(body, init, k_run,
+                                                                       max_steps)
+    return {"return": ret, "length": length, "success": success, "timed_out": ~terminal,
+            "steps": steps}
 
 
 #: ``observe(key, obs [E, ...], state, memory) -> memory`` for a batch of environments, with
@@ -118,7 +123,7 @@ def run_encoded_episodes(env, params, observe: Observe, act: BatchPolicy, key: j
     gamma = 0.0 if discount is None else discount
 
     def body(carry, k):
-        memory, state, done, ret, length, success, disc, scale, sums = carry
+        memory, state, done, ret, length, success, terminal, disc, scale, sums = carry
         k_act, k_env, k_obs = jax.random.split(k, 3)
         action = act(k_act, memory)
         obs, state, reward, terminated, truncated, info = step(
@@ -129,9 +134,10 @@ def run_encoded_episodes(env, params, observe: Observe, act: BatchPolicy, key: j
         if step_stats is not None:
             now = step_stats(previous, action, reward, memory)
             sums = {name: sums[name] + jnp.where(done, 0.0, now[name]) for name in sums}
-        done, ret, length, success = _tally((done, ret, length, success), reward,
-                                            terminated, truncated, info)
-        return (memory, state, done, ret, length, success, disc, scale * gamma, sums), None
+        done, ret, length, success, terminal = _tally(
+            (done, ret, length, success, terminal), reward, terminated, truncated, info)
+        return (memory, state, done, ret, length, success, terminal, disc, scale * gamma,
+                sums), None
 
     sums = {}
     if step_stats is not None:  # the names, from a trace of one step that is not run
@@ -140,10 +146,10 @@ def run_encoded_episodes(env, params, observe: Observe, act: BatchPolicy, key: j
         sums = {name: jnp.zeros(num_episodes) for name in shapes}
     init = (first, state, *_no_tally(num_episodes), jnp.zeros(num_episodes), jnp.float32(1.0),
             sums)
-    steps, (_, _, _, ret, length, success, disc, _, sums) = _until_all_done(body, init, k_run,
-                                                                            max_steps)
-    out = {"return": ret, "length": length, "success": success, "steps": steps,
-           "first": first}
+    steps, (_, _, _, ret, length, success, terminal, disc, _, sums) = _until_all_done(
+        body, init, k_run, max_steps)
+    out = {"return": ret, "length": length, "success": success, "timed_out": ~terminal,
+           "steps": steps, "first": first}
     if discount is not None:
         out["discounted_return"] = disc
     if step_stats is not None:

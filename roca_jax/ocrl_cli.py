@@ -109,7 +109,8 @@ def make_evaluate(env, env_params, config, model, encode_fn):
                        eval_return_std=greedy["return"].std(),
                        eval_success=greedy["success"].mean(),
                        eval_return_sampled=sampled["return"].mean(),
-                       eval_success_sampled=sampled["success"].mean())
+                       eval_success_sampled=sampled["success"].mean(),
+                       eval_timeout=greedy["timed_out"].mean())
         if unseen_params is not None:
             # Its own key, folded from the evaluation's, so that the greedy and sampled
             # episodes keep the keys they had before this evaluation existed.

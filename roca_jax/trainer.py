@@ -691,7 +691,9 @@ class Trainer:
         distractor colours never seen in training (``eval_success_unseen``). ``eval_steps``:
         the sequential steps the greedy and the sampled episodes took: they play side by side
         in one batch of ``2 x eval_episodes`` environments (one encoder call per step for
-        both), which stops when its longest episode ends.
+        both), which stops when its longest episode ends. ``eval_timeout``: the share of the
+        greedy episodes that no terminal step ended (they ran to the time limit); on Object
+        Reaching a failure is either that or a distractor touched.
 
         ``critic``: ``(wm, values)`` of a train state, for ALGOs whose critic is ROCA's
         ``Q = R + gamma V(z + dz)`` on slots or object vectors: then also ``eval_q_start``,
@@ -727,6 +729,7 @@ class Trainer:
                    "eval_success": success[:n].mean(),
                    "eval_return_sampled": ret[n:].mean(),
                    "eval_success_sampled": success[n:].mean(),
+                   "eval_timeout": both["timed_out"][:n].mean(),
                    "eval_steps": both["steps"]}
         if q_start:
             wm, values = critic

@@ -241,7 +241,7 @@ def test_ocrl_from_the_command_line_writes_the_run_folder(tmp_path, capsys):
     assert replay["algo"] == "ocrl" and replay["source"] == "policy saved after evaluation 3"
     (member,) = replay["members"]
     assert set(member) == {"member", "seed", "eval_return", "eval_success",
-                           "eval_return_sampled", "eval_success_sampled"}
+                           "eval_return_sampled", "eval_success_sampled", "eval_timeout"}
     assert member["eval_success"] * 3 == pytest.approx(round(member["eval_success"] * 3))
     again = evaluate.main(["--run-dir", str(run_dir), "--episodes", "3", "--seed", "1",
                            "--checkpoint"])

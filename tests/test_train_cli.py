@@ -229,11 +229,13 @@ def test_evaluate_replays_the_saved_policies_as_the_final_checkpoint_would(full_
     assert [(m["member"], m["seed"]) for m in first["members"]] == [(0, 0), (1, 1)]
     for m in first["members"]:
         assert set(m) == {"member", "seed", "eval_return", "eval_success",
-                          "eval_return_sampled", "eval_success_sampled"}
+                          "eval_return_sampled", "eval_success_sampled", "eval_timeout"}
         # Navigation3x3, two objects: at most +1 for each reaching the goal, at least 100
         # steps of -0.01 each with a -0.1 bump into a wall; success counts whole episodes.
         assert -11.0 - 1e-4 <= m["eval_return"] <= 2.0
         assert m["eval_success"] * 5 == pytest.approx(round(m["eval_success"] * 5))
+        # Shapes2D ends early only by succeeding: the greedy episodes that did not timed out
+        assert m["eval_timeout"] == pytest.approx(1.0 - m["eval_success"])
     returns = [m["eval_return"] for m in first["members"]]
     assert first["summary"]["eval_return"]["mean"] == pytest.approx(np.mean(returns))
     # The saved policies are the final checkpoint's: the same episodes give the same numbers,

@@ -220,6 +220,7 @@ def test_evaluation_reports_the_greedy_and_the_sampled_policy(trainer):
     np.testing.assert_allclose(out["eval_return_std"], want["return"][:n].std(), atol=1e-6)
     np.testing.assert_allclose(out["eval_return_sampled"], want["return"][n:].mean(), atol=1e-6)
     np.testing.assert_allclose(out["eval_success_sampled"], want["success"][n:].mean())
+    np.testing.assert_allclose(out["eval_timeout"], want["timed_out"][:n].mean())
     assert int(out["eval_steps"]) == int(want["steps"])
     # the two halves are different policies: action 0 alone never matches uniform play here
     assert not np.allclose(want["return"][:n], want["return"][n:])
@@ -240,9 +241,35 @@ def _scan_episodes(env, params, policy, key, n, max_steps):
             jax.random.split(k_env, n), state, action, params)
         return (obs, state, *_tally(tuple(tally), reward, term, trunc, info)), None
 
-    (_, _, _, ret, length, success), _ = jax.lax.scan(
+    (_, _, _, ret, length, success, terminal), _ = jax.lax.scan(
         body, (obs, state, *_no_tally(n)), jax.random.split(k_run, max_steps))
-    return {"return": ret, "length": length, "success": success}
+    return {"return": ret, "length": length, "success": success, "timed_out": ~terminal}
+
+
+def test_tally_tells_a_time_out_from_a_terminal_failure():
+    """Four episodes over four steps: one succeeds at step 2, one fails terminally at step 1
+    (an Object Reaching distractor), one is truncated at step 4, and one terminates at step
+    4, the step the time limit also ends. Only the truncated one timed out; steps after an
+    episode's end change nothing."""
+    from roca_jax.evaluation import _no_tally, _tally
+
+    term = np.zeros((4, 4), bool)
+    trunc = np.zeros((4, 4), bool)
+    success = np.zeros((4, 4), bool)
+    term[1, 0] = success[1, 0] = True
+    term[0, 1] = True
+    term[3, 1] = True  # after its end: ignored
+    trunc[3, 2] = True
+    term[3, 3] = trunc[3, 3] = True
+    tally = _no_tally(4)
+    for t in range(4):
+        tally = _tally(tally, jnp.where(success[t], 1.0, 0.0), jnp.asarray(term[t]),
+                       jnp.asarray(trunc[t]), {"is_success": jnp.asarray(success[t])})
+    done, ret, length, won, terminal = (np.asarray(x) for x in tally)
+    assert done.all()
+    assert length.tolist() == [2, 1, 4, 4]
+    assert won.tolist() == [True, False, False, False] and ret.tolist() == [1.0, 0, 0, 0]
+    assert (~terminal).tolist() == [False, False, True, False]
 
 
 def test_episodes_stop_when_all_are_done_with_the_fixed_length_results(trainer):
@@ -257,8 +284,10 @@ def test_episodes_stop_when_all_are_done_with_the_fixed_length_results(trainer):
         key = jax.random.key(max_steps)
         got = jax.jit(lambda k, m=max_steps: run_episodes(env, params, policy, k, 12, m))(key)
         want = jax.jit(lambda k, m=max_steps: _scan_episodes(env, params, policy, k, 12, m))(key)
-        for name in ("return", "length", "success"):
+        for name in ("return", "length", "success", "timed_out"):
             np.testing.assert_array_equal(got[name], want[name])
+        # Shapes2D terminates exactly when it succeeds: every other episode timed out
+        np.testing.assert_array_equal(got["timed_out"], ~np.asarray(got["success"]))
         lengths = np.asarray(got["length"])
         assert int(got["steps"]) == lengths.max() <= max_steps
         if max_steps == 100:  # some end early and some late: the loop ran to the longest
