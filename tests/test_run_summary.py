@@ -50,6 +50,44 @@ def test_per_seed_numbers(tmp_path):
     assert "eval_q_start_at_those_steps" not in s1
 
 
+def test_from_step_table_sets_the_good_evaluations_beside_the_falls(tmp_path):
+    """Six evaluations of one seed from step 300 (and one before, left out): success 0.95,
+    0.1, 0.92, 0.4, 0.0, 1.0. The good ones (0.95, 0.92, 1.0) and the falls (0.1, 0.0) are
+    described apart; the step-0 row and keys a row lacks change nothing."""
+    success = [0.0, 0.95, 0.1, 0.92, 0.4, 0.0, 1.0]
+    q = [0.1, 0.9, 0.88, 0.91, 0.9, 0.86, 0.92]
+    disc = [0.0, 0.85, 0.08, 0.86, 0.35, 0.0, 0.9]
+    ratio = [9.0, 1.0, 0.7, 1.2, 0.8, 0.5, 1.1]  # eval_transition_error / transition_loss
+    rows = []
+    for i, v in enumerate(success):
+        row = {"chunk": i, "seed": 0, "env_steps": 100.0 * i + (0 if i else -500),
+               "eval_success": v, "eval_q_start": q[i], "eval_discounted_return": disc[i],
+               "eval_transition_error": 2.0 * ratio[i], "transition_loss": 2.0,
+               "eval_steps": 100.0 if v < 0.9 else 20.0 + i}
+        if i != 3:
+            row["eval_reward_error"] = 0.01 * i
+        rows.append(row)
+    run = write_run(tmp_path / "run", rows)
+    got = run_summary.summary(run, from_step=100, reach=0.9, below=0.2, weak=0.5)
+    table = got["per_seed"]["0"]["from_100"]
+    assert {k: table[k] for k in ("evaluations", "at_least_0.9", "below_0.2", "below_0.5")} == {
+        "evaluations": 6, "at_least_0.9": 3, "below_0.2": 2, "below_0.5": 3}
+    good, falls = table["those_at_least_0.9"], table["those_below_0.2"]
+    assert good["evaluations"] == 3 and falls["evaluations"] == 2
+    assert good["transition_error_over_replayed_loss"] == pytest.approx(1.1)
+    assert falls["transition_error_over_replayed_loss"] == pytest.approx(0.6)
+    assert good["eval_reward_error"] == pytest.approx(0.035)  # steps 100 and 600; 300 lacks it
+    assert good["eval_steps"] == pytest.approx(23.0) and falls["eval_steps"] == 100.0
+    assert good["eval_q_start_range"] == [0.9, 0.92]
+    assert falls["eval_discounted_return_range"] == [0.0, 0.08]
+    assert falls["q_start_minus_discounted_return"] == pytest.approx((0.80 + 0.86) / 2)
+    assert good["q_start_minus_discounted_return"] == pytest.approx(0.05)
+    assert table["all"]["evaluations"] == 6
+    assert "eval_timeout" not in good and "eval_transition_copy_error" not in good
+    with pytest.raises(ValueError, match="--below <= --weak <= --reach, got 0.2, 0.95 and 0.9"):
+        run_summary.summary(run, from_step=100, weak=0.95)
+
+
 LOG = """SLATE encoder: x
 ObjectReaching: 1 seed(s), 1,005,008 env steps each (total_steps=...); run folder r
 [....................]    15,008 steps         89 steps/s
