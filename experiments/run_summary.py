@@ -77,12 +77,12 @@ def describe(rows: list[dict]) -> dict:
     return {k: v for k, v in out.items() if v is not None}
 
 
-def late_table(late: list[dict], metric: str, reach: float, below: float, weak: float) -> dict:
+def late_table(late: list[dict], falls: list[dict], metric: str, reach: float, below: float,
+               weak: float) -> dict:
     """Counts of ``late``'s evaluations by ``metric`` and the signature of the good ones and
-    of the falls, and of all of them."""
+    of ``falls`` (those below ``below``), and of all of them."""
     value = [float(r[metric]) for r in late]
     good = [r for r, v in zip(late, value, strict=True) if v >= reach]
-    falls = [r for r, v in zip(late, value, strict=True) if v < below]
     return {"evaluations": len(late),
             f"at_least_{reach:g}": len(good), f"below_{below:g}": len(falls),
             f"below_{weak:g}": sum(v < weak for v in value),
@@ -113,7 +113,7 @@ def seed_summary(rows: list[dict], metric: str, last: int, from_step: float, rea
         f"steps_from_{int(from_step)}_with_{metric}_below_{below:g}":
             [int(r["env_steps"]) for r in low],
     }
-    out[f"from_{int(from_step)}"] = late_table(late, metric, reach, below, weak)
+    out[f"from_{int(from_step)}"] = late_table(late, low, metric, reach, below, weak)
     # The critic's start value, and the success of the training episodes of the interval that
     # ended there (the sampled policy over the whole interval, where the evaluation is one
     # snapshot of the greedy policy at its end), where the run logs them.

@@ -234,7 +234,7 @@ def test_evaluate_replays_the_saved_policies_as_the_final_checkpoint_would(full_
         # steps of -0.01 each with a -0.1 bump into a wall; success counts whole episodes.
         assert -11.0 - 1e-4 <= m["eval_return"] <= 2.0
         assert m["eval_success"] * 5 == pytest.approx(round(m["eval_success"] * 5))
-        # Shapes2D ends early only by succeeding: the greedy episodes that did not timed out
+        # Shapes2D ends early only by succeeding: every greedy episode that failed timed out
         assert m["eval_timeout"] == pytest.approx(1.0 - m["eval_success"])
     returns = [m["eval_return"] for m in first["members"]]
     assert first["summary"]["eval_return"]["mean"] == pytest.approx(np.mean(returns))
