@@ -92,7 +92,8 @@ def plot(results: list[dict], metric: str, path: str, title: str) -> None:
     fig, ax = plt.subplots(figsize=(8, 5))
     for i, r in enumerate(results):
         mean, std = np.array(r["mean"]), np.array(r["std"])
-        ax.plot(r["steps"], mean, color=f"C{i % 10}", label=f"{r['label']} ({r['seeds']} seeds)")
+        seeds = f"{r['seeds']} seed" + ("" if r["seeds"] == 1 else "s")
+        ax.plot(r["steps"], mean, color=f"C{i % 10}", label=f"{r['label']} ({seeds})")
         ax.fill_between(r["steps"], mean - std, mean + std, color=f"C{i % 10}", alpha=0.15)
     ax.set_xlabel("environment steps")
     ax.set_ylabel(metric.replace("_", " "))
