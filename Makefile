@@ -17,7 +17,7 @@ PRESET ?=
 ARGS ?=
 RUN ?=
 
-.PHONY: venv train evaluate pretrain test test-learning bench lint montage clean
+.PHONY: venv train evaluate pretrain test test-learning bench lint montage index clean
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -63,6 +63,9 @@ lint: $(STAMP)
 
 montage: $(STAMP)
 	$(PY) -m experiments.shapes2d_montage
+
+index: $(STAMP)
+	$(PY) -m experiments.results_index
 
 clean:
 	rm -rf $(VENV) .pytest_cache
