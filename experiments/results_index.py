@@ -8,8 +8,8 @@ A row gives the entry's path, its device (``record.json``, ``config.json``, ``ca
 JSON file's own ``device``), its date and issue where recorded, what it is (``record.json``'s
 ``what``; otherwise read from the run's or SLATE's config), its last headline number (greedy
 success, or return where a task has no success, as mean over seeds; held-out FG-ARI for a SLATE
-run) and the section of ``NOTES.md`` that first names it. Folders that only group runs (no
-record, config or metrics of their own) get one row per run inside them, one level down.
+run) and the section of ``NOTES.md`` that first names it. The folders inside a folder (the runs
+of a group such as ``object_reaching_pixels_paper_1M/``) get a row each, one level down.
 
 Nothing here is hand-kept: the index is rebuilt from the files. ``--check`` (run by the tests)
 fails when a result was added without rebuilding it, naming the entries it lacks.
@@ -26,8 +26,8 @@ import sys
 RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
 #: Files of ``experiments/results/`` that are not results.
 NOT_RESULTS = {"NOTES.md", "DEVICE_LOG.md", "INDEX.md"}
-#: Files of a run folder that make it a result of its own (a grouping folder has none).
-RUN_FILES = ("record.json", "config.json", "metrics.jsonl", "comparison.json", "summary.json")
+#: Folders inside a run folder that are parts of it, not results (and mostly not committed).
+RUN_PARTS = {"policy", "checkpoints", "tb"}
 
 
 def _load_json(path: str):
@@ -144,27 +144,22 @@ def notes_sections(notes: str) -> list[tuple[int, str]]:
 
 
 def first_section(notes: str, sections, entry: str) -> str:
-    """The heading of the NOTES section that first names ``entry``: by its path, or, for a run
-    inside a group folder, by its own name in backticks after the group's first mention."""
+    """The heading of the first NOTES section that names ``entry``: by its path, or, for a
+    folder inside another, by its own name in backticks in a section that names the other."""
     name = entry.rstrip("/")
-    if entry.endswith("/"):
-        hits = [h for h in (notes.find(name + "/"), notes.find(f"`{name}`")) if h >= 0]
-    else:
-        hits = [h for h in (notes.find(name),) if h >= 0]
-    if not hits and "/" in name:
-        group, base = name.split("/", 1)
-        start = notes.find(group + "/")
-        if start >= 0:
-            hits = [h for h in (notes.find(f"`{base}/", start),) if h >= 0]
-    if not hits:
-        return "-"
-    at = min(hits)
-    heading = "-"
-    for offset, text in sections:
-        if offset > at:
-            break
-        heading = text
-    return _one_line(heading, 90)
+    bounds = [offset for offset, _ in sections] + [len(notes)]
+    for (offset, heading), end in zip(sections, bounds[1:], strict=True):
+        text = notes[offset:end]
+        if entry.endswith("/"):
+            found = name + "/" in text or f"`{name}`" in text
+            if not found and "/" in name:
+                group, base = name.split("/", 1)
+                found = group + "/" in text and f"`{base}/" in text
+        else:
+            found = name in text
+        if found:
+            return _one_line(heading, 90)
+    return "-"
 
 
 def describe(root: str, entry: str) -> dict:
@@ -210,8 +205,9 @@ def describe(root: str, entry: str) -> dict:
 
 
 def entries(root: str) -> list[str]:
-    """Every result under ``root``: its files and run folders, and one level into folders that
-    only group runs."""
+    """Every result under ``root``: its files and folders, and the folders one level down (the
+    runs of a grouping folder, the arms of a run folder's experiment), but not a run's own
+    ``policy/``, ``checkpoints/`` or ``tb/``."""
     out = []
     for name in sorted(os.listdir(root)):
         if name in NOT_RESULTS or name.startswith("."):
@@ -221,10 +217,8 @@ def entries(root: str) -> list[str]:
             out.append(name)
             continue
         out.append(name + "/")
-        if any(os.path.exists(os.path.join(path, f)) for f in RUN_FILES[:3]):
-            continue  # a run folder: its contents are its own
         for sub in sorted(os.listdir(path)):
-            if os.path.isdir(os.path.join(path, sub)):
+            if sub not in RUN_PARTS and os.path.isdir(os.path.join(path, sub)):
                 out.append(f"{name}/{sub}/")
     return out
 
