@@ -183,7 +183,13 @@ def describe(root: str, entry: str) -> dict:
         elif config:
             row["what"] = _describe_config(config)
         elif isinstance(comparison, dict):
-            row["what"] = _one_line(comparison.get("title") or "comparison of runs")
+            md = os.path.join(path, "comparison.md")
+            title = open(md).readline().strip() if os.path.exists(md) else ""
+            runs = comparison.get("runs") or []
+            row["what"] = _one_line(
+                f"{comparison.get('metric', '?')} of {len(runs)} runs (`compare_runs`)"
+                + (f": {title}" if title else "")
+            )
         elif os.path.exists(os.path.join(path, "comparison.png")):
             row["what"] = "comparison figure"
         row["last"] = headline(path)

@@ -41,6 +41,12 @@ def _tree(root):
     }
     _write(os.path.join(root, "group", "run_b", "config.json"), json.dumps(config))
     _write(os.path.join(root, "group", "run_b", "card.txt"), "name\nNVIDIA H200, 143771 MiB\n")
+    # A figure of compare_runs in the group: its metric, run count and title.
+    _write(
+        os.path.join(root, "group", "comparison_eval_success", "comparison.json"),
+        json.dumps({"metric": "eval_success", "runs": [{}, {}]}),
+    )
+    _write(os.path.join(root, "group", "comparison_eval_success", "comparison.md"), "Horizon\n")
     # A SLATE run: the headline is the last held-out FG-ARI.
     slate = {"config": {"task": "Navigation5x5", "resolution": 64, "num_slots": 6,
                         "slot_size": 64, "steps": 20000}, "preset": "paper", "device": "cpu"}
@@ -69,7 +75,13 @@ def test_index_rows_come_from_the_files(tmp_path):
     root = str(tmp_path)
     _tree(root)
     assert ri.entries(root) == [
-        "bench_x_h200.json", "figure.png", "group/", "group/run_b/", "run_a/", "slate_c/"
+        "bench_x_h200.json",
+        "figure.png",
+        "group/",
+        "group/comparison_eval_success/",
+        "group/run_b/",
+        "run_a/",
+        "slate_c/",
     ]
     text = ri.build(root)
     rows = {line.split("`")[1]: line for line in text.splitlines() if line.startswith("| `")}
@@ -87,6 +99,10 @@ def test_index_rows_come_from_the_files(tmp_path):
     )
     assert rows["bench_x_h200.json"] == (
         "| `bench_x_h200.json` | H200 | 2026-12-13 | - | roca_update | - | Session 1 |"
+    )
+    assert rows["group/comparison_eval_success/"] == (
+        "| `group/comparison_eval_success/` | - | - | - | eval_success of 2 runs (`compare_runs`): "
+        "Horizon | - | - |"
     )
     assert rows["figure.png"] == "| `figure.png` | - | - | - | figure | - | - |"
     assert rows["group/"] == "| `group/` | - | - | - | - | - | Session 2 (CPU) |"
