@@ -23,6 +23,8 @@ import os
 import re
 import sys
 
+from experiments.compare_runs import summarise
+
 RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
 #: Files of ``experiments/results/`` that are not results.
 NOT_RESULTS = {"NOTES.md", "DEVICE_LOG.md", "INDEX.md"}
@@ -102,54 +104,44 @@ def _describe_config(cfg: dict) -> str:
     )
 
 
-def _mean(values) -> float:
-    return sum(values) / len(values)
-
-
 def headline(folder: str) -> str:
     """The last evaluation's headline number of a run folder's ``metrics.jsonl``."""
     path = os.path.join(folder, "metrics.jsonl")
     if not os.path.exists(path):
         return "-"
-    rows = []
-    with open(path) as f:
-        for line in f:
-            line = line.strip()
-            if line:
-                try:
-                    rows.append(json.loads(line))
-                except ValueError:
-                    return "unreadable metrics"
+    try:
+        with open(path) as f:
+            rows = [json.loads(line) for line in f if line.strip()]
+    except ValueError:
+        return "unreadable metrics"
     ari = [r for r in rows if "fg_ari" in r]
     if ari:
         return f"FG-ARI {ari[-1]['fg_ari']:.3f} at {ari[-1].get('step', '?'):,}"
     evals = [r for r in rows if "eval_return" in r and "env_steps" in r]
     if not evals:
         return "-"
-
-    def scalar(v):
-        return v[0] if isinstance(v, list) else v
-
-    last = max(scalar(r["env_steps"]) for r in evals)
-    final = [r for r in evals if scalar(r["env_steps"]) == last]
-    key = "eval_success" if all("eval_success" in r for r in final) else "eval_return"
-    value = _mean([scalar(r[key]) for r in final])
+    key = "eval_success" if all("eval_success" in r for r in evals) else "eval_return"
+    final = summarise(evals, key)
     name = "success" if key == "eval_success" else "return"
-    return f"{name} {value:.3f} at {int(last):,} ({len(final)} seed{'s' if len(final) > 1 else ''})"
+    seeds = final["seeds"]
+    return (f"{name} {final['final_mean']:.3f} at {int(final['final_step']):,} "
+            f"({seeds} seed{'s' if seeds > 1 else ''})")
 
 
-def notes_sections(notes: str) -> list[tuple[int, str]]:
-    """``(offset, heading)`` of every ``##``/``###`` heading of NOTES.md, in order."""
-    return [(m.start(), m.group(2).strip()) for m in re.finditer(r"^(##|###) (.+)$", notes, re.M)]
+def notes_sections(notes: str) -> list[tuple[str, str]]:
+    """``(heading, text)`` of every ``##``/``###`` section of NOTES.md, in order."""
+    found = list(re.finditer(r"^(##|###) (.+)$", notes, re.M))
+    ends = [m.start() for m in found[1:]] + [len(notes)]
+    return [
+        (m.group(2).strip(), notes[m.start() : end]) for m, end in zip(found, ends, strict=True)
+    ]
 
 
-def first_section(notes: str, sections, entry: str) -> str:
+def first_section(sections: list[tuple[str, str]], entry: str) -> str:
     """The heading of the first NOTES section that names ``entry``: by its path, or, for a
     folder inside another, by its own name in backticks in a section that names the other."""
     name = entry.rstrip("/")
-    bounds = [offset for offset, _ in sections] + [len(notes)]
-    for (offset, heading), end in zip(sections, bounds[1:], strict=True):
-        text = notes[offset:end]
+    for heading, text in sections:
         if entry.endswith("/"):
             found = name + "/" in text or f"`{name}`" in text
             if not found and "/" in name:
@@ -251,7 +243,7 @@ def build(root: str = RESULTS) -> str:
         row = describe(root, entry)
         lines.append(
             f"| `{entry}` | {row['device']} | {row['date']} | {row['issue']} | {row['what']} "
-            f"| {row['last']} | {first_section(notes, sections, entry)} |"
+            f"| {row['last']} | {first_section(sections, entry)} |"
         )
     return "\n".join(lines) + "\n"
 
@@ -286,7 +278,7 @@ def main(argv=None) -> int:
     text = build(args.root)
     with open(os.path.join(args.root, "INDEX.md"), "w") as f:
         f.write(text)
-    print(f"wrote {os.path.join(args.root, 'INDEX.md')} ({text.count(chr(10)) - 11} entries)")
+    print(f"wrote {os.path.join(args.root, 'INDEX.md')} ({text.count(chr(10) + '| `')} entries)")
     return 0
 
 
