@@ -18,7 +18,9 @@ temperature nor, for discrete tasks, more than the target's coefficient):
   paper's tuned runs), initial alpha 0.005 in the ``paper`` preset (measured, see ``PRESETS``);
 * continuous tasks (Object Reaching): target entropy ``target_entropy`` = -dim(A) = -3 (the
   reference's value, SAC's usual heuristic), initial alpha 1.0 -- the authors' continuous
-  prototype starts there (the SAC library default), so both presets keep it.
+  prototype starts there (the SAC library default), so both presets keep it; and discount
+  gamma 0.95, not the paper's 0.99, with which ROCA learned Object Reaching and lost it again
+  on every seed (``CONTINUOUS``).
 
 The critics' target (``entropy_backup``): rewards only for the continuous tasks in both
 presets (``CONTINUOUS``, measured on Object Reaching) and for the ``paper`` preset's discrete
@@ -451,9 +453,9 @@ def task_preset(task: str, preset: str) -> dict:
     """What a preset sets for ``task`` beyond :data:`PRESETS`: the slot count and size of
     the task's SLATE of the same preset (``roca_jax.slate.make_slate_config``), the SLATE
     preset to pre-train, for continuous actions the entropy target -dim(A), the initial
-    temperature 1.0 (the authors' continuous prototype; REFERENCE.md section 4) and the
-    rewards-only backup (:data:`CONTINUOUS`), and for the ``paper`` preset's discrete tasks
-    :data:`PAPER_DISCRETE`."""
+    temperature 1.0 (the authors' continuous prototype; REFERENCE.md section 4), the
+    rewards-only backup and gamma 0.95 (:data:`CONTINUOUS`), and for the ``paper`` preset's
+    discrete tasks :data:`PAPER_DISCRETE`."""
     out: dict = {}
     try:
         sizes = slate.make_slate_config(task, preset)
@@ -489,7 +491,21 @@ PAPER_DISCRETE = dict(entropy_backup=0.0)
 #: from 25k to 125k steps, sampled training return 0.19 -> 0.00). Backing up rewards only,
 #: the same run reached greedy success 0.97 by 100k steps (quick preset on the CPU,
 #: experiments/results/object_reaching_state_entropy_backup_quick_cpu, NOTES "Session 33").
-CONTINUOUS = dict(init_alpha=1.0, entropy_backup=0.0)
+#:
+#: The discount is 0.95, a departure from the paper's 0.99 (REFERENCE.md section 4). At 0.99
+#: ROCA learns Object Reaching and loses it again and again: from pixels, three seeds at the
+#: paper preset averaged 0.82-0.90 over 250k-340k and then had 2, 5 and 10 of 71 evaluations
+#: from 300k below 0.2, their critics valuing the start at about 0.9 while the greedy policy
+#: wandered to the 100-step limit (final greedy success 0.47 +- 0.40). At 0.95 the same three
+#: seeds and code held it: 66, 67 and 68 of 71 evaluations from 300k at 0.9 or above, one
+#: below 0.5 in all, final greedy success 1.00 on each and unseen distractor colours 0.88 +-
+#: 0.05 (the paper's 0.975 +- 0.005 and 0.850 +- 0.005; experiments/results/
+#: object_reaching_pixels_paper_1M/gamma0.95 against float32_heads, NOTES "Session 49 (GPU)").
+#: The quick preset on the CPU agrees (3 vmapped seeds an arm; evaluations below 0.5 from
+#: 150k, of 57: 12 at 0.99, 0 at 0.98, 1 at 0.97, 0 at 0.95;
+#: experiments/results/object_reaching_state_quick_cpu_3seeds_gamma).
+#: ``--set gamma=0.99`` restores the paper's value.
+CONTINUOUS = dict(init_alpha=1.0, entropy_backup=0.0, gamma=0.95)
 
 
 def make_config(task: str, preset: str = "paper", **overrides) -> TrainConfig:

@@ -92,8 +92,9 @@ def test_object_reaching_from_object_vectors_learns_with_the_rewards_only_backup
     soft backup and alpha starting at 1, living on is worth far more than the target's
     reward of 1 and touching any cube ends the episode, so the policy learns to touch
     nothing; backing up rewards only (the presets' choice, ``config.CONTINUOUS``) it learns
-    to touch the violet cube (measured over 3 seeds:
-    experiments/results/object_reaching_state_entropy_backup_quick_cpu)."""
+    to touch the violet cube (measured over 3 seeds at gamma 0.99:
+    experiments/results/object_reaching_state_entropy_backup_quick_cpu). At the presets'
+    gamma 0.95 (session 49) the rewards-only arm ends at 0.93 and the soft one at 0.00."""
     base = make_config("ObjectReaching", "quick", total_steps=100_000, eval_every=25_000)
     assert base.run_steps == 100_504 and base.entropy_backup == 0.0
     metrics = train_both_backups(base)

@@ -276,8 +276,14 @@ def test_every_paper_task_has_a_paper_and_a_quick_preset(task, paper, quick):
     assert make_config(task, "paper", obs_mode="slots").total_steps == make_config(
         task, "paper", obs_mode="state").total_steps
     p = make_config(task, "paper")
+    # The paper's gamma 0.99, but 0.95 for Object Reaching in both presets (config.CONTINUOUS),
+    # where ROCA at 0.99 learns the task and loses it again; an override restores 0.99.
+    continuous = TASKS[p.task]["action_space"] == "continuous"
     assert (p.gamma, p.buffer_size, p.batch_size, p.tau, p.lr_actor, p.prefill_steps,
-            p.num_envs, p.updates_per_step) == (0.99, 10**6, 128, 0.005, 3e-4, 5000, 16, 1)
+            p.num_envs, p.updates_per_step) == (0.95 if continuous else 0.99, 10**6, 128,
+                                                0.005, 3e-4, 5000, 16, 1)
+    assert make_config(task, "quick").gamma == (0.95 if continuous else 0.99)
+    assert make_config(task, "paper", gamma=0.99).gamma == 0.99
 
 
 def test_preset_action_spaces_match_the_environments():
