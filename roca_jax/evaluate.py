@@ -1,7 +1,8 @@
 """``python -m roca_jax.evaluate``: play a trained run's policy again, as many episodes as asked.
 
-    python -m roca_jax.evaluate --run-dir RUN [--episodes 30] [--unseen-episodes 100]
-        [--seed 0] [--slate-run-dir DIR] [--checkpoint] [--out FILE.json]
+    python -m roca_jax.evaluate --run-dir RUN [--run-dir RUN2 ...] [--episodes 30]
+        [--unseen-episodes 100] [--seed 0] [--slate-run-dir DIR] [--checkpoint]
+        [--out FILE.json]
 
 A finished run of ``roca_jax.train`` leaves its members' policies in ``RUN/policy/`` (orbax;
 the actor's parameters, with the online encoder's for the ALGOs that train one, or OCRL's
@@ -18,6 +19,12 @@ end. The same run, seed and episode counts give the same numbers on the same dev
 
 It prints each member's greedy and sampled return and success rate and their mean and
 standard deviation over members, and writes them as JSON with ``--out``.
+
+Several ``--run-dir`` pool their members, for seeds trained as separate runs (the paper's
+"three models x 100 episodes" when each seed had a run of its own): the runs must share the
+task, the ALGO and the observations, and the mean and standard deviation are over every
+member of every run. The evaluation keys are split over the pooled members in order, so
+runs of seeds 0, 1 and 2 are played on the same episodes as one run that vmapped the three.
 """
 
 from __future__ import annotations
@@ -44,7 +51,9 @@ FIGURES = ("eval_return", "eval_success", "eval_return_sampled", "eval_success_s
 def parse_args(argv=None):
     parser = argparse.ArgumentParser(prog="python -m roca_jax.evaluate", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--run-dir", required=True, help="a run folder of roca_jax.train")
+    parser.add_argument("--run-dir", required=True, action="append", dest="run_dirs",
+                        help="a run folder of roca_jax.train; repeat it to pool the members "
+                        "of runs that differ only in their seeds")
     parser.add_argument("--episodes", type=int, default=None,
                         help="greedy episodes per member, and as many sampled (default: the "
                         "run's eval_episodes)")
@@ -144,6 +153,41 @@ def ppo_setup(saved: dict, config, env, env_params, slate_dir, run_dir: str,
     return evaluate, params, ckpt.latest_step(), seeds, [{} for _ in seeds]
 
 
+def setup_run(run_dir: str, args, error):
+    """One run folder's ``(config, evaluate, stacked policies, source, seeds, points)``, or
+    ``error(message)`` when it cannot be evaluated (no config, no policy, a damaged file)."""
+    if not os.path.exists(os.path.join(run_dir, "config.json")):
+        error(f"--run-dir {run_dir!r} is not a training run: it has no config.json")
+    from roca_jax.trainer import prepare
+
+    try:
+        saved = read_run_config(run_dir)
+        config = TrainConfig.from_json(json.dumps(saved["config"]))
+        changes = {}
+        if args.episodes is not None:
+            changes["eval_episodes"] = args.episodes
+        if args.unseen_episodes is not None:
+            changes["unseen_eval_episodes"] = args.unseen_episodes
+        config, env, env_params = prepare(config.replace(**changes))
+        slate_dir = slate_folder(saved, config, args.slate_run_dir)
+        if config.algo == "ocrl":
+            evaluate, policies, step, member_seeds, points = ppo_setup(
+                saved, config, env, env_params, slate_dir, run_dir, args.checkpoint)
+        else:
+            trainer, policies, step, member_seeds, points = restore_run(
+                saved, config, env, env_params, slate_dir, run_dir, args.checkpoint)
+            config = trainer.config
+            evaluate = trainer.evaluate
+    except (ValueError, FileNotFoundError) as err:
+        error(str(err))
+    source = f"checkpoint {step}" if args.checkpoint else f"policy saved after evaluation {step}"
+    return config, evaluate, policies, source, member_seeds, points
+
+
+#: What runs pooled by several ``--run-dir`` must share.
+POOLED_FIELDS = ("task", "algo", "obs_mode", "eval_episodes", "unseen_eval_episodes")
+
+
 def main(argv=None) -> dict:
     args = parse_args(argv)
 
@@ -156,52 +200,52 @@ def main(argv=None) -> dict:
         if value is not None and value < (1 if name == "episodes" else 0):
             error(f"--{name.replace('_', '-')}={value} must be at least "
                   f"{1 if name == 'episodes' else 0}")
-    if not os.path.exists(os.path.join(args.run_dir, "config.json")):
-        error(f"--run-dir {args.run_dir!r} is not a training run: it has no config.json")
-    from roca_jax.trainer import prepare
-
-    try:
-        saved = read_run_config(args.run_dir)
-        config = TrainConfig.from_json(json.dumps(saved["config"]))
-        changes = {}
-        if args.episodes is not None:
-            changes["eval_episodes"] = args.episodes
-        if args.unseen_episodes is not None:
-            changes["unseen_eval_episodes"] = args.unseen_episodes
-        config, env, env_params = prepare(config.replace(**changes))
-        slate_dir = slate_folder(saved, config, args.slate_run_dir)
-        if config.algo == "ocrl":
-            evaluate, policies, step, member_seeds, points = ppo_setup(
-                saved, config, env, env_params, slate_dir, args.run_dir, args.checkpoint)
-        else:
-            trainer, policies, step, member_seeds, points = restore_run(
-                saved, config, env, env_params, slate_dir, args.run_dir, args.checkpoint)
-            config = trainer.config
-            evaluate = trainer.evaluate
-    except (ValueError, FileNotFoundError) as err:
-        error(str(err))
-    members = len(member_seeds)
-    keys = jax.random.split(jax.random.key(args.seed), members)
-    metrics = jax.jit(jax.vmap(evaluate))(policies, keys)
-    metrics = {k: np.asarray(v) for k, v in metrics.items()}
-    source = f"checkpoint {step}" if args.checkpoint else f"policy saved after evaluation {step}"
-    print(f"{config.task}, {config.algo} ({config.obs_mode}), {members} member(s), {source}; "
+    if len(set(map(os.path.abspath, args.run_dirs))) < len(args.run_dirs):
+        error(f"--run-dir names a folder twice ({', '.join(args.run_dirs)}): each run's "
+              f"members would be counted twice")
+    runs = [setup_run(run_dir, args, error) for run_dir in args.run_dirs]
+    config = runs[0][0]
+    for run_dir, run in zip(args.run_dirs[1:], runs[1:], strict=True):
+        for field in POOLED_FIELDS:
+            here, there = getattr(config, field), getattr(run[0], field)
+            if here != there:
+                hint = (" (pass --episodes / --unseen-episodes to play the same number)"
+                        if "episodes" in field else "")
+                error(f"the runs cannot be pooled: {field} is {here!r} in "
+                      f"{args.run_dirs[0]} and {there!r} in {run_dir}{hint}")
+    total = sum(len(run[4]) for run in runs)
+    keys = jax.random.split(jax.random.key(args.seed), total)
+    per_run, start = [], 0
+    for _, evaluate, policies, _, member_seeds, _ in runs:
+        count = len(member_seeds)
+        out = jax.jit(jax.vmap(evaluate))(policies, keys[start:start + count])
+        per_run.append({k: np.asarray(v) for k, v in out.items()})
+        start += count
+    metrics = {k: np.concatenate([m[k] for m in per_run]) for k in per_run[0]}
+    sources = [run[3] for run in runs]
+    source = sources[0] if len(set(sources)) == 1 else "; ".join(
+        f"{d}: {s}" for d, s in zip(args.run_dirs, sources, strict=True))
+    print(f"{config.task}, {config.algo} ({config.obs_mode}), {total} member(s)"
+          + (f" of {len(runs)} runs" if len(runs) > 1 else "") + f", {source}; "
           f"{config.eval_episodes} greedy and {config.eval_episodes} sampled episodes each"
           + (f", {config.unseen_eval_episodes} with unseen colours"
              if "eval_success_unseen" in metrics else ""))
-    rows = []
-    for m in range(members):
-        row = {"member": m, "seed": member_seeds[m], **points[m],
-               **{k: float(metrics[k][m]) for k in FIGURES if k in metrics}}
-        rows.append(row)
-        label = " ".join(f"{k}={v:g}" for k, v in points[m].items())
-        print(f"  seed {member_seeds[m]}{' ' + label if label else ''}: "
-              + "  ".join(f"{k} {row[k]:+.3f}" for k in FIGURES if k in row))
+    rows, m = [], 0
+    for r, (_, _, _, _, member_seeds, points) in enumerate(runs):
+        for i, seed in enumerate(member_seeds):
+            row = {"member": m, "seed": seed, **({"run": r} if len(runs) > 1 else {}),
+                   **points[i], **{k: float(metrics[k][m]) for k in FIGURES if k in metrics}}
+            rows.append(row)
+            label = " ".join(f"{k}={v:g}" for k, v in points[i].items())
+            where = f" ({args.run_dirs[r]})" if len(runs) > 1 else ""
+            print(f"  seed {seed}{' ' + label if label else ''}{where}: "
+                  + "  ".join(f"{k} {row[k]:+.3f}" for k in FIGURES if k in row))
+            m += 1
     summary = {k: {"mean": float(metrics[k].mean()), "std": float(metrics[k].std())}
                for k in FIGURES if k in metrics}
     print("  mean +- std: " + "  ".join(f"{k} {v['mean']:+.3f} +- {v['std']:.3f}"
                                          for k, v in summary.items()))
-    result = {"run_dir": os.path.abspath(args.run_dir), "task": config.task,
+    result = {"run_dirs": [os.path.abspath(d) for d in args.run_dirs], "task": config.task,
               "algo": config.algo, "obs_mode": config.obs_mode, "source": source,
               "episodes": config.eval_episodes,
               "unseen_episodes": (config.unseen_eval_episodes
@@ -211,6 +255,8 @@ def main(argv=None) -> dict:
               "command": "python -m roca_jax.evaluate " + " ".join(
                   sys.argv[1:] if argv is None else argv),
               "members": rows, "summary": summary}
+    if len(runs) == 1:
+        result["run_dir"] = result["run_dirs"][0]
     if args.out:
         with open(args.out, "w") as f:  # strict JSON: a non-finite figure is written as null
             json.dump(finite_or_none(result), f, indent=2, allow_nan=False)
