@@ -34,6 +34,7 @@ import datetime
 import json
 import os
 import sys
+from typing import Any, NamedTuple
 
 import jax
 import numpy as np
@@ -153,9 +154,20 @@ def ppo_setup(saved: dict, config, env, env_params, slate_dir, run_dir: str,
     return evaluate, params, ckpt.latest_step(), seeds, [{} for _ in seeds]
 
 
-def setup_run(run_dir: str, args, error):
-    """One run folder's ``(config, evaluate, stacked policies, source, seeds, points)``, or
-    ``error(message)`` when it cannot be evaluated (no config, no policy, a damaged file)."""
+class Run(NamedTuple):
+    """One run folder, ready to play: its prepared config, its evaluation function, the
+    members' stacked policies, where they came from, and each member's seed and grid point."""
+    config: TrainConfig
+    evaluate: Any
+    policies: Any
+    source: str
+    seeds: list
+    points: list
+
+
+def setup_run(run_dir: str, args, error) -> Run:
+    """One run folder's :class:`Run`, or ``error(message)`` when it cannot be evaluated (no
+    config, no policy, a damaged file)."""
     if not os.path.exists(os.path.join(run_dir, "config.json")):
         error(f"--run-dir {run_dir!r} is not a training run: it has no config.json")
     from roca_jax.trainer import prepare
@@ -181,7 +193,7 @@ def setup_run(run_dir: str, args, error):
     except (ValueError, FileNotFoundError) as err:
         error(str(err))
     source = f"checkpoint {step}" if args.checkpoint else f"policy saved after evaluation {step}"
-    return config, evaluate, policies, source, member_seeds, points
+    return Run(config, evaluate, policies, source, member_seeds, points)
 
 
 #: What runs pooled by several ``--run-dir`` must share.
@@ -204,25 +216,25 @@ def main(argv=None) -> dict:
         error(f"--run-dir names a folder twice ({', '.join(args.run_dirs)}): each run's "
               f"members would be counted twice")
     runs = [setup_run(run_dir, args, error) for run_dir in args.run_dirs]
-    config = runs[0][0]
+    config = runs[0].config
     for run_dir, run in zip(args.run_dirs[1:], runs[1:], strict=True):
         for field in POOLED_FIELDS:
-            here, there = getattr(config, field), getattr(run[0], field)
+            here, there = getattr(config, field), getattr(run.config, field)
             if here != there:
                 hint = (" (pass --episodes / --unseen-episodes to play the same number)"
                         if "episodes" in field else "")
                 error(f"the runs cannot be pooled: {field} is {here!r} in "
                       f"{args.run_dirs[0]} and {there!r} in {run_dir}{hint}")
-    total = sum(len(run[4]) for run in runs)
+    total = sum(len(run.seeds) for run in runs)
     keys = jax.random.split(jax.random.key(args.seed), total)
     per_run, start = [], 0
-    for _, evaluate, policies, _, member_seeds, _ in runs:
-        count = len(member_seeds)
-        out = jax.jit(jax.vmap(evaluate))(policies, keys[start:start + count])
+    for run in runs:
+        count = len(run.seeds)
+        out = jax.jit(jax.vmap(run.evaluate))(run.policies, keys[start:start + count])
         per_run.append({k: np.asarray(v) for k, v in out.items()})
         start += count
     metrics = {k: np.concatenate([m[k] for m in per_run]) for k in per_run[0]}
-    sources = [run[3] for run in runs]
+    sources = [run.source for run in runs]
     source = sources[0] if len(set(sources)) == 1 else "; ".join(
         f"{d}: {s}" for d, s in zip(args.run_dirs, sources, strict=True))
     print(f"{config.task}, {config.algo} ({config.obs_mode}), {total} member(s)"
@@ -231,12 +243,12 @@ def main(argv=None) -> dict:
           + (f", {config.unseen_eval_episodes} with unseen colours"
              if "eval_success_unseen" in metrics else ""))
     rows, m = [], 0
-    for r, (_, _, _, _, member_seeds, points) in enumerate(runs):
-        for i, seed in enumerate(member_seeds):
+    for r, run in enumerate(runs):
+        for seed, point in zip(run.seeds, run.points, strict=True):
             row = {"member": m, "seed": seed, **({"run": r} if len(runs) > 1 else {}),
-                   **points[i], **{k: float(metrics[k][m]) for k in FIGURES if k in metrics}}
+                   **point, **{k: float(metrics[k][m]) for k in FIGURES if k in metrics}}
             rows.append(row)
-            label = " ".join(f"{k}={v:g}" for k, v in points[i].items())
+            label = " ".join(f"{k}={v:g}" for k, v in point.items())
             where = f" ({args.run_dirs[r]})" if len(runs) > 1 else ""
             print(f"  seed {seed}{' ' + label if label else ''}{where}: "
                   + "  ".join(f"{k} {row[k]:+.3f}" for k in FIGURES if k in row))
