@@ -25,6 +25,9 @@ Several ``--run-dir`` pool their members, for seeds trained as separate runs (th
 task, the ALGO and the observations, and the mean and standard deviation are over every
 member of every run. The evaluation keys are split over the pooled members in order, so
 runs of seeds 0, 1 and 2 are played on the same episodes as one run that vmapped the three.
+Runs of one config (all but their seeds equal, the same SLATE folder) stack their policies
+into one compiled program, as that run would; runs that differ further each compile their
+own (``programs`` in the JSON says which).
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ import sys
 from typing import Any, NamedTuple
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from roca_jax.checkpoint import POLICY_DIR, Checkpointer, open_existing
@@ -156,13 +160,16 @@ def ppo_setup(saved: dict, config, env, env_params, slate_dir, run_dir: str,
 
 class Run(NamedTuple):
     """One run folder, ready to play: its prepared config, its evaluation function, the
-    members' stacked policies, where they came from, and each member's seed and grid point."""
+    members' stacked policies, where they came from, each member's seed and grid point, and
+    what its evaluation program is built from (``program``: runs whose ``program`` is equal
+    play the same program, so pooled runs of one config compile it once)."""
     config: TrainConfig
     evaluate: Any
     policies: Any
     source: str
     seeds: list
     points: list
+    program: tuple
 
 
 def setup_run(run_dir: str, args, error) -> Run:
@@ -182,18 +189,41 @@ def setup_run(run_dir: str, args, error) -> Run:
             changes["unseen_eval_episodes"] = args.unseen_episodes
         config, env, env_params = prepare(config.replace(**changes))
         slate_dir = slate_folder(saved, config, args.slate_run_dir)
+        program = (config, None if slate_dir is None else os.path.realpath(slate_dir))
         if config.algo == "ocrl":
+            from roca_jax import ocrl_cli
+
             evaluate, policies, step, member_seeds, points = ppo_setup(
                 saved, config, env, env_params, slate_dir, run_dir, args.checkpoint)
+            program += (sorted(ocrl_cli.saved_ppo_fields(saved).items()),)
         else:
             trainer, policies, step, member_seeds, points = restore_run(
                 saved, config, env, env_params, slate_dir, run_dir, args.checkpoint)
             config = trainer.config
             evaluate = trainer.evaluate
+            program = (config,) + program[1:]
     except (ValueError, FileNotFoundError) as err:
         error(str(err))
     source = f"checkpoint {step}" if args.checkpoint else f"policy saved after evaluation {step}"
-    return Run(config, evaluate, policies, source, member_seeds, points)
+    return Run(config, evaluate, policies, source, member_seeds, points, program)
+
+
+def play(runs: list, keys) -> tuple[dict, int]:
+    """Every pooled member's evaluation, in order, with one key each, and how many programs
+    were compiled for it: one when the runs share their program (the same prepared config
+    and SLATE folder, so their policies stack), else one per run."""
+    if all(run.program == runs[0].program for run in runs[1:]):
+        policies = jax.tree.map(lambda *leaves: jnp.concatenate(leaves), *[
+            run.policies for run in runs])
+        out = jax.jit(jax.vmap(runs[0].evaluate))(policies, keys)
+        return {k: np.asarray(v) for k, v in out.items()}, 1
+    per_run, start = [], 0
+    for run in runs:
+        count = len(run.seeds)
+        out = jax.jit(jax.vmap(run.evaluate))(run.policies, keys[start:start + count])
+        per_run.append({k: np.asarray(v) for k, v in out.items()})
+        start += count
+    return {k: np.concatenate([m[k] for m in per_run]) for k in per_run[0]}, len(runs)
 
 
 #: What runs pooled by several ``--run-dir`` must share.
@@ -227,18 +257,13 @@ def main(argv=None) -> dict:
                       f"{args.run_dirs[0]} and {there!r} in {run_dir}{hint}")
     total = sum(len(run.seeds) for run in runs)
     keys = jax.random.split(jax.random.key(args.seed), total)
-    per_run, start = [], 0
-    for run in runs:
-        count = len(run.seeds)
-        out = jax.jit(jax.vmap(run.evaluate))(run.policies, keys[start:start + count])
-        per_run.append({k: np.asarray(v) for k, v in out.items()})
-        start += count
-    metrics = {k: np.concatenate([m[k] for m in per_run]) for k in per_run[0]}
+    metrics, programs = play(runs, keys)
     sources = [run.source for run in runs]
     source = sources[0] if len(set(sources)) == 1 else "; ".join(
         f"{d}: {s}" for d, s in zip(args.run_dirs, sources, strict=True))
     print(f"{config.task}, {config.algo} ({config.obs_mode}), {total} member(s)"
-          + (f" of {len(runs)} runs" if len(runs) > 1 else "") + f", {source}; "
+          + (f" of {len(runs)} runs ({'one program' if programs == 1 else 'a program each'})"
+             if len(runs) > 1 else "") + f", {source}; "
           f"{config.eval_episodes} greedy and {config.eval_episodes} sampled episodes each"
           + (f", {config.unseen_eval_episodes} with unseen colours"
              if "eval_success_unseen" in metrics else ""))
@@ -266,7 +291,7 @@ def main(argv=None) -> dict:
               "date": datetime.date.today().isoformat(),
               "command": "python -m roca_jax.evaluate " + " ".join(
                   sys.argv[1:] if argv is None else argv),
-              "members": rows, "summary": summary}
+              "programs": programs, "members": rows, "summary": summary}
     if len(runs) == 1:
         result["run_dir"] = result["run_dirs"][0]
     if args.out:

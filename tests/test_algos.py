@@ -246,6 +246,13 @@ def test_ocrl_from_the_command_line_writes_the_run_folder(tmp_path, capsys):
     again = evaluate.main(["--run-dir", str(run_dir), "--episodes", "3", "--seed", "1",
                            "--checkpoint"])
     assert again["source"] == "checkpoint 3" and again["members"] == replay["members"]
+    # A copy of the run pools with it into one program: the same PPO settings and encoder.
+    import shutil
+
+    shutil.copytree(run_dir, tmp_path / "copy")
+    pooled = evaluate.main(["--run-dir", str(run_dir), "--run-dir", str(tmp_path / "copy"),
+                            "--episodes", "3", "--seed", "1"])
+    assert pooled["programs"] == 1 and [m["seed"] for m in pooled["members"]] == [0, 0]
 
 
 def test_an_ocrl_run_from_slots_moved_to_another_folder_resumes_with_the_same_numbers(

@@ -275,7 +275,23 @@ def test_evaluate_pools_runs_of_one_seed_as_the_run_that_vmapped_them(full_run, 
     assert pooled["summary"]["eval_return"]["mean"] == pytest.approx(np.mean(returns))
     assert pooled["summary"]["eval_return"]["std"] == pytest.approx(np.std(returns))
     out = capsys.readouterr().out
-    assert "2 member(s) of 2 runs" in out and f"seed 1 ({one[1]})" in out
+    assert "2 member(s) of 2 runs (one program)" in out and f"seed 1 ({one[1]})" in out
+    # Runs of one config stack their policies into one program; a run whose config differs
+    # in a field the evaluation could read gets a program of its own, with the same numbers
+    # for the run that did not change.
+    assert pooled["programs"] == 1
+    apart = tmp_path / "apart"
+    shutil.copytree(one[1], apart)
+    saved = json.loads((apart / "config.json").read_text())
+    saved["config"]["gamma"] = 0.9
+    (apart / "config.json").write_text(json.dumps(saved))
+    split = evaluate.main(["--run-dir", one[0], "--run-dir", str(apart), "--episodes", "5",
+                           "--seed", "3"])
+    assert split["programs"] == 2 and "(a program each)" in capsys.readouterr().out
+    for key in evaluate.FIGURES:
+        if key in pooled["members"][0]:
+            assert split["members"][0][key] == pytest.approx(pooled["members"][0][key],
+                                                             rel=1e-5, abs=1e-6), key
     # Runs that play a different number of episodes are refused unless --episodes sets one.
     other = tmp_path / "other"
     shutil.copytree(one[1], other)
