@@ -25,9 +25,9 @@ Several ``--run-dir`` pool their members, for seeds trained as separate runs (th
 task, the ALGO and the observations, and the mean and standard deviation are over every
 member of every run. The evaluation keys are split over the pooled members in order, so
 runs of seeds 0, 1 and 2 are played on the same episodes as one run that vmapped the three.
-Runs of one config (all but their seeds equal, the same SLATE folder) stack their policies
-into one compiled program, as that run would; runs that differ further each compile their
-own (``programs`` in the JSON says which).
+Runs of one config (all but their seeds equal, the same SLATE folder) play through one
+jitted function, compiled once for runs with as many members; runs that differ further
+each compile their own (``programs`` in the JSON says how many were compiled).
 """
 
 from __future__ import annotations
@@ -40,7 +40,6 @@ import sys
 from typing import Any, NamedTuple
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from roca_jax.checkpoint import POLICY_DIR, Checkpointer, open_existing
@@ -210,20 +209,21 @@ def setup_run(run_dir: str, args, error) -> Run:
 
 def play(runs: list, keys) -> tuple[dict, int]:
     """Every pooled member's evaluation, in order, with one key each, and how many programs
-    were compiled for it: one when the runs share their program (the same prepared config
-    and SLATE folder, so their policies stack), else one per run."""
-    if all(run.program == runs[0].program for run in runs[1:]):
-        policies = jax.tree.map(lambda *leaves: jnp.concatenate(leaves), *[
-            run.policies for run in runs])
-        out = jax.jit(jax.vmap(runs[0].evaluate))(policies, keys)
-        return {k: np.asarray(v) for k, v in out.items()}, 1
+    were compiled for it. Each run is played as its own batch of members, as it was
+    trained; runs that share their program (the same prepared config and SLATE folder) play
+    through one jitted function, so runs with as many members compile it once. (Stacking
+    the runs into one batch instead was slower on the 2-core CPU: session 50, NOTES.)"""
+    shared = all(run.program == runs[0].program for run in runs[1:])
+    played = jax.jit(jax.vmap(runs[0].evaluate)) if shared else None
     per_run, start = [], 0
     for run in runs:
         count = len(run.seeds)
-        out = jax.jit(jax.vmap(run.evaluate))(run.policies, keys[start:start + count])
+        fn = played if shared else jax.jit(jax.vmap(run.evaluate))
+        out = fn(run.policies, keys[start:start + count])
         per_run.append({k: np.asarray(v) for k, v in out.items()})
         start += count
-    return {k: np.concatenate([m[k] for m in per_run]) for k in per_run[0]}, len(runs)
+    programs = len({len(run.seeds) for run in runs}) if shared else len(runs)
+    return {k: np.concatenate([m[k] for m in per_run]) for k in per_run[0]}, programs
 
 
 #: What runs pooled by several ``--run-dir`` must share.
