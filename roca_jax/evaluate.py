@@ -139,9 +139,9 @@ def saved_checkpoints(run_dir: str, from_checkpoint: bool) -> Checkpointer:
 
 def ppo_setup(saved: dict, config, env, env_params, slate_dir, run_dir: str,
               from_checkpoint: bool):
-    """For an ``ocrl`` run: ``(evaluate, stacked PPO parameters, step, seeds, points)``,
-    with the run's own PPO settings and the training loop's greedy and sampled evaluation
-    (and, on Object Reaching, its unseen-colour episodes)."""
+    """For an ``ocrl`` run: ``(evaluate, stacked PPO parameters, step, seeds, points,
+    PPO config)``, with the run's own PPO settings and the training loop's greedy and
+    sampled evaluation (and, on Object Reaching, its unseen-colour episodes)."""
     from roca_jax import ocrl_cli, ppo
 
     ppo_config = ocrl_cli.make_ppo_config(config, ocrl_cli.saved_ppo_fields(saved))
@@ -154,7 +154,7 @@ def ppo_setup(saved: dict, config, env, env_params, slate_dir, run_dir: str,
     ckpt = saved_checkpoints(run_dir, from_checkpoint)
     params = ckpt.restore(runner).params if from_checkpoint else ckpt.restore(runner.params)
     evaluate = ocrl_cli.make_evaluate(env, env_params, config, train.model, encode_fn)
-    return evaluate, params, ckpt.latest_step(), seeds, [{} for _ in seeds]
+    return evaluate, params, ckpt.latest_step(), seeds, [{} for _ in seeds], ppo_config
 
 
 class Run(NamedTuple):
@@ -188,22 +188,17 @@ def setup_run(run_dir: str, args, error) -> Run:
             changes["unseen_eval_episodes"] = args.unseen_episodes
         config, env, env_params = prepare(config.replace(**changes))
         slate_dir = slate_folder(saved, config, args.slate_run_dir)
-        program = (config, None if slate_dir is None else os.path.realpath(slate_dir))
         if config.algo == "ocrl":
-            from roca_jax import ocrl_cli
-
-            evaluate, policies, step, member_seeds, points = ppo_setup(
+            evaluate, policies, step, member_seeds, points, ppo_config = ppo_setup(
                 saved, config, env, env_params, slate_dir, run_dir, args.checkpoint)
-            program += (sorted(ocrl_cli.saved_ppo_fields(saved).items()),)
         else:
             trainer, policies, step, member_seeds, points = restore_run(
                 saved, config, env, env_params, slate_dir, run_dir, args.checkpoint)
-            config = trainer.config
-            evaluate = trainer.evaluate
-            program = (config,) + program[1:]
+            config, evaluate, ppo_config = trainer.config, trainer.evaluate, None
     except (ValueError, FileNotFoundError) as err:
         error(str(err))
     source = f"checkpoint {step}" if args.checkpoint else f"policy saved after evaluation {step}"
+    program = (config, ppo_config, None if slate_dir is None else os.path.realpath(slate_dir))
     return Run(config, evaluate, policies, source, member_seeds, points, program)
 
 

@@ -276,9 +276,9 @@ def test_evaluate_pools_runs_of_one_seed_as_the_run_that_vmapped_them(full_run, 
     assert pooled["summary"]["eval_return"]["std"] == pytest.approx(np.std(returns))
     out = capsys.readouterr().out
     assert "2 member(s) of 2 runs (one program)" in out and f"seed 1 ({one[1]})" in out
-    # Runs of one config stack their policies into one program; a run whose config differs
-    # in a field the evaluation could read gets a program of its own, with the same numbers
-    # for the run that did not change.
+    # Runs of one config play through one program; a run whose config differs in a field
+    # the evaluation could read gets a program of its own, with the same numbers for the run
+    # that did not change.
     assert pooled["programs"] == 1
     # ... and it is compiled once, as JAX's log of compilations shows (the pair apart,
     # below, compiles one each).
