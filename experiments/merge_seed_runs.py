@@ -14,7 +14,8 @@ configs must be equal (a field that a run made before it existed lacks counts as
 as ``--resume`` reads it; the merged ``config.json`` names such fields under
 ``defaults_filled_in``), and their seeds distinct; every run's rows are kept up to the last
 evaluation that all of them reached. Writes ``DIR/config.json`` (the common config, ``seeds``
-the count, ``seed_list``, ``merged_from``, the ``devices`` they ran on), ``DIR/metrics.jsonl``
+the count, ``seed_list``, ``merged_from`` (the runs' folders relative to ``DIR``), the
+``devices`` they ran on), ``DIR/metrics.jsonl``
 and ``DIR/eval_curve.png`` (``--baseline``: a return to draw as the uniform random policy's).
 """
 
@@ -44,7 +45,7 @@ def with_defaults(config: dict, keys) -> dict:
     return {k: config[k] if k in config else _DEFAULTS.get(k) for k in sorted(keys)}
 
 
-def merge(run_dirs: list[str]) -> tuple[dict, list[dict]]:
+def merge(run_dirs: list[str], out: str | None = None) -> tuple[dict, list[dict]]:
     """``(config.json of the merged run, its metrics rows)``; ``ValueError`` naming what stops
     the runs from being one experiment."""
     if len(run_dirs) < 2:
@@ -86,15 +87,19 @@ def merge(run_dirs: list[str]) -> tuple[dict, list[dict]]:
         raise ValueError("the runs share no evaluation step")
     last = max(common)
     merged_rows = [r for _, rows in loaded for r in rows if r["env_steps"] <= last]
+    def where(run_dir: str) -> str:
+        # relative to the merged folder, so that the record holds in any checkout
+        return os.path.relpath(run_dir, out) if out is not None else os.path.abspath(run_dir)
+
     config = {k: v for k, v in first.items() if k not in PER_RUN}  # e.g. OCRL's ppo_config
     config["config"] = first_config
     filled = {d: sorted(keys - set(saved["config"]))
               for d, (saved, _) in zip(run_dirs, loaded, strict=True)}
     if any(filled.values()):
-        config["defaults_filled_in"] = {os.path.abspath(d): f for d, f in filled.items() if f}
+        config["defaults_filled_in"] = {where(d): f for d, f in filled.items() if f}
     config.update(seeds=len(seeds), first_seed=min(seeds), seed_list=sorted(seeds),
                   slate_run_dir=first.get("slate_run_dir"),
-                  merged_from=[os.path.abspath(d) for d in run_dirs],
+                  merged_from=[where(d) for d in run_dirs],
                   devices=[saved.get("device") for saved, _ in loaded],
                   deterministic_gpu=[saved.get("deterministic_gpu") for saved, _ in loaded])
     return config, merged_rows
@@ -110,7 +115,7 @@ def main(argv=None) -> dict:
     if os.path.abspath(args.out) in {os.path.abspath(d) for d in args.run_dirs}:
         parser.error(f"--out {args.out} is one of the runs to merge")
     try:
-        config, rows = merge(args.run_dirs)
+        config, rows = merge(args.run_dirs, args.out)
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
         raise SystemExit(2) from None

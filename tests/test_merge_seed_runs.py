@@ -37,6 +37,9 @@ def test_one_seed_runs_merge_into_a_run_of_several_seeds(tmp_path, capsys):
     assert config["seeds"] == 3 and config["seed_list"] == [0, 1, 2]
     assert config["ppo_config"] == {"clip": 0.2} and config["config"] == CONFIG
     assert config["devices"] == ["NVIDIA H100 80GB HBM3", "NVIDIA H200", "NVIDIA H100 80GB HBM3"]
+    # relative to the merged folder, so the record holds wherever the results are checked out
+    assert config["merged_from"] == ["../s0", "../s1", "../s2"]
+    assert json.load(open(out / "config.json"))["merged_from"] == ["../s0", "../s1", "../s2"]
     assert sorted(os.listdir(out)) == ["config.json", "eval_curve.png", "metrics.jsonl"]
     rows = [json.loads(line) for line in open(out / "metrics.jsonl")]
     assert len(rows) == 9  # seed 1's fourth evaluation is past what the others reached
@@ -73,8 +76,7 @@ def test_a_field_added_after_a_run_counts_as_its_default(tmp_path, capsys):
     out = tmp_path / "merged"
     config = merge([str(tmp_path / f"s{s}") for s in range(3)] + ["--out", str(out)])
     assert config["config"] == newer
-    assert config["defaults_filled_in"] == {
-        os.path.abspath(tmp_path / "s0"): ["beta_continue", "continue_model"]}
+    assert config["defaults_filled_in"] == {"../s0": ["beta_continue", "continue_model"]}
     # A value that is not the default is still a different experiment.
     write_seed_run(tmp_path / "s3", 3, [1.0], config={**CONFIG, "continue_model": True})
     with pytest.raises(SystemExit):
