@@ -45,9 +45,9 @@ def with_defaults(config: dict, keys) -> dict:
     return {k: config[k] if k in config else _DEFAULTS.get(k) for k in sorted(keys)}
 
 
-def merge(run_dirs: list[str], out: str | None = None) -> tuple[dict, list[dict]]:
-    """``(config.json of the merged run, its metrics rows)``; ``ValueError`` naming what stops
-    the runs from being one experiment."""
+def merge(run_dirs: list[str], out: str) -> tuple[dict, list[dict]]:
+    """``(config.json of the merged run written to ``out``, its metrics rows)``;
+    ``ValueError`` naming what stops the runs from being one experiment."""
     if len(run_dirs) < 2:
         raise ValueError(f"merging needs at least two run folders, got {len(run_dirs)}")
     loaded = [load_run(d) for d in run_dirs]
@@ -87,9 +87,10 @@ def merge(run_dirs: list[str], out: str | None = None) -> tuple[dict, list[dict]
         raise ValueError("the runs share no evaluation step")
     last = max(common)
     merged_rows = [r for _, rows in loaded for r in rows if r["env_steps"] <= last]
+
     def where(run_dir: str) -> str:
         # relative to the merged folder, so that the record holds in any checkout
-        return os.path.relpath(run_dir, out) if out is not None else os.path.abspath(run_dir)
+        return os.path.relpath(run_dir, out)
 
     config = {k: v for k, v in first.items() if k not in PER_RUN}  # e.g. OCRL's ppo_config
     config["config"] = first_config
