@@ -26,8 +26,9 @@ task, the ALGO and the observations, and the mean and standard deviation are ove
 member of every run. The evaluation keys are split over the pooled members in order, so
 runs of seeds 0, 1 and 2 are played on the same episodes as one run that vmapped the three.
 Runs of one config (all but their seeds equal, the same SLATE folder) play through one
-jitted function, compiled once for runs with as many members; runs that differ further
-each compile their own (``programs`` in the JSON says how many were compiled).
+jitted function, compiled once for runs with as many members, whatever else is in the pool;
+runs that differ further each compile their own (``programs`` in the JSON says how many
+were compiled).
 """
 
 from __future__ import annotations
@@ -206,18 +207,24 @@ def play(runs: list, keys) -> tuple[dict, int]:
     """Every pooled member's evaluation, in order, with one key each, and how many programs
     were compiled for it. Each run is played as its own batch of members, as it was
     trained; runs that share their program (the same prepared config and SLATE folder) play
-    through one jitted function, so runs with as many members compile it once. (Stacking
+    through one jitted function, so runs with as many members compile it once, also when
+    other runs in the pool differ. (Stacking
     the runs into one batch instead was slower on the 2-core CPU: session 50, NOTES.)"""
-    shared = all(run.program == runs[0].program for run in runs[1:])
-    played = jax.jit(jax.vmap(runs[0].evaluate)) if shared else None
+    # Runs are grouped by equal programs (a list searched by ==: the config need not be
+    # hashable); a group's one jitted function compiles once per member count in it.
+    groups: list[tuple[tuple, object, set]] = []
     per_run, start = [], 0
     for run in runs:
+        group = next((g for g in groups if g[0] == run.program), None)
+        if group is None:
+            group = (run.program, jax.jit(jax.vmap(run.evaluate)), set())
+            groups.append(group)
         count = len(run.seeds)
-        fn = played if shared else jax.jit(jax.vmap(run.evaluate))
-        out = fn(run.policies, keys[start:start + count])
+        group[2].add(count)
+        out = group[1](run.policies, keys[start:start + count])
         per_run.append({k: np.asarray(v) for k, v in out.items()})
         start += count
-    programs = len({len(run.seeds) for run in runs}) if shared else len(runs)
+    programs = sum(len(counts) for _, _, counts in groups)
     return {k: np.concatenate([m[k] for m in per_run]) for k in per_run[0]}, programs
 
 
@@ -257,7 +264,9 @@ def main(argv=None) -> dict:
     source = sources[0] if len(set(sources)) == 1 else "; ".join(
         f"{d}: {s}" for d, s in zip(args.run_dirs, sources, strict=True))
     print(f"{config.task}, {config.algo} ({config.obs_mode}), {total} member(s)"
-          + (f" of {len(runs)} runs ({'one program' if programs == 1 else 'a program each'})"
+          + (f" of {len(runs)} runs ("
+             + ("one program" if programs == 1 else "a program each" if programs == len(runs)
+                else f"{programs} programs") + ")"
              if len(runs) > 1 else "") + f", {source}; "
           f"{config.eval_episodes} greedy and {config.eval_episodes} sampled episodes each"
           + (f", {config.unseen_eval_episodes} with unseen colours"

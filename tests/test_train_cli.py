@@ -308,6 +308,11 @@ def test_evaluate_pools_runs_of_one_seed_as_the_run_that_vmapped_them(full_run, 
                            "--seed", "3"])
     assert split["programs"] == 2 and "(a program each)" in capsys.readouterr().out
     assert compiled(one[0], str(apart)).count("jit(evaluate)") == 2
+    # In a mixed pool the two runs of one config still share their program: two, not three.
+    mixed = evaluate.main(["--run-dir", one[0], "--run-dir", one[1], "--run-dir", str(apart),
+                           "--episodes", "5", "--seed", "3"])
+    assert mixed["programs"] == 2 and "of 3 runs (2 programs)" in capsys.readouterr().out
+    assert compiled(one[0], one[1], str(apart)).count("jit(evaluate)") == 2
     for key in evaluate.FIGURES:
         if key in pooled["members"][0]:
             assert split["members"][0][key] == pytest.approx(pooled["members"][0][key],
