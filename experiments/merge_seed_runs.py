@@ -15,7 +15,7 @@ as ``--resume`` reads it; the merged ``config.json`` names such fields under
 ``defaults_filled_in``), and their seeds distinct; every run's rows are kept up to the last
 evaluation that all of them reached. Writes ``DIR/config.json`` (the common config, ``seeds``
 the count, ``seed_list``, ``merged_from`` (the runs' folders relative to ``DIR``), the
-``devices`` they ran on), ``DIR/metrics.jsonl``
+``devices`` and ``host_cpus`` they ran on), ``DIR/metrics.jsonl``
 and ``DIR/eval_curve.png`` (``--baseline``: a return to draw as the uniform random policy's).
 """
 
@@ -33,7 +33,7 @@ from roca_jax.run_log import plot_curve
 
 #: The parts of a run's ``config.json`` that may differ between the runs merged (everything
 #: else, the config and e.g. OCRL's PPO settings, must be equal).
-PER_RUN = ("seeds", "first_seed", "slate_run_dir", "device", "deterministic_gpu")
+PER_RUN = ("seeds", "first_seed", "slate_run_dir", "device", "host_cpu", "deterministic_gpu")
 
 
 _DEFAULTS = {f.name: f.default for f in dataclasses.fields(TrainConfig)}
@@ -102,6 +102,7 @@ def merge(run_dirs: list[str], out: str) -> tuple[dict, list[dict]]:
                   slate_run_dir=first.get("slate_run_dir"),
                   merged_from=[where(d) for d in run_dirs],
                   devices=[saved.get("device") for saved, _ in loaded],
+                  host_cpus=[saved.get("host_cpu") for saved, _ in loaded],
                   deterministic_gpu=[saved.get("deterministic_gpu") for saved, _ in loaded])
     return config, merged_rows
 

@@ -19,7 +19,8 @@ def write_seed_run(path, seed, returns, config=None, device="NVIDIA H100 80GB HB
     with open(path / "config.json", "w") as f:
         json.dump({"config": config or CONFIG, "seeds": 1, "first_seed": seed, "sweep": {},
                    "slate_run_dir": "/somewhere/pretrained/slate/Navigation5x5",
-                   "device": device, "deterministic_gpu": True, **(top or {})}, f)
+                   "device": device, "host_cpu": "Intel Xeon", "deterministic_gpu": True,
+                   **(top or {})}, f)
     with open(path / "metrics.jsonl", "w") as f:
         for i, value in enumerate(returns):
             f.write(json.dumps({"env_steps": 1000.0 * (i + 1), "eval_return": value,
@@ -29,7 +30,9 @@ def write_seed_run(path, seed, returns, config=None, device="NVIDIA H100 80GB HB
 def test_one_seed_runs_merge_into_a_run_of_several_seeds(tmp_path, capsys):
     ppo = {"ppo_config": {"clip": 0.2}}
     write_seed_run(tmp_path / "s0", 0, [-4.0, 0.0, 2.0], top=ppo)
-    write_seed_run(tmp_path / "s1", 1, [-2.0, 2.0, 6.0, 8.0], device="NVIDIA H200", top=ppo)
+    # seed 1 ran on another host: the machine a run used is recorded, not compared
+    write_seed_run(tmp_path / "s1", 1, [-2.0, 2.0, 6.0, 8.0], device="NVIDIA H200",
+                   top={**ppo, "host_cpu": "AMD EPYC"})
     write_seed_run(tmp_path / "s2", 2, [-3.0, 1.0, 4.0], top=ppo)
     out = tmp_path / "merged"
     config = merge([str(tmp_path / f"s{s}") for s in range(3)] + ["--out", str(out),
@@ -37,6 +40,8 @@ def test_one_seed_runs_merge_into_a_run_of_several_seeds(tmp_path, capsys):
     assert config["seeds"] == 3 and config["seed_list"] == [0, 1, 2]
     assert config["ppo_config"] == {"clip": 0.2} and config["config"] == CONFIG
     assert config["devices"] == ["NVIDIA H100 80GB HBM3", "NVIDIA H200", "NVIDIA H100 80GB HBM3"]
+    assert config["host_cpus"] == ["Intel Xeon", "AMD EPYC", "Intel Xeon"]
+    assert "host_cpu" not in config
     # relative to the merged folder, so the record holds wherever the results are checked out
     assert config["merged_from"] == ["../s0", "../s1", "../s2"]
     assert json.load(open(out / "config.json"))["merged_from"] == ["../s0", "../s1", "../s2"]
@@ -93,3 +98,23 @@ def test_one_run_or_writing_over_a_run_is_refused(tmp_path, capsys):
     with pytest.raises(SystemExit):
         merge([str(tmp_path / "a"), str(tmp_path / "b"), "--out", str(tmp_path / "a")])
     assert "is one of the runs to merge" in capsys.readouterr().err
+
+
+def test_a_run_of_two_vmapped_seeds_merges_with_a_one_seed_run(tmp_path, capsys):
+    # A run of --seeds 2 --seed 1 writes one row per member and evaluation, as train does.
+    write_seed_run(tmp_path / "s0", 0, [-4.0, 0.0])
+    pair = tmp_path / "s12"
+    write_seed_run(pair, 1, [])
+    saved = json.load(open(pair / "config.json"))
+    (pair / "config.json").write_text(json.dumps({**saved, "seeds": 2}))
+    with open(pair / "metrics.jsonl", "w") as f:
+        for i, values in enumerate([(-2.0, -3.0), (2.0, 4.0)]):
+            for seed, value in zip((1, 2), values, strict=True):
+                f.write(json.dumps({"env_steps": 1000.0 * (i + 1), "eval_return": value,
+                                    "eval_success": 0.5, "chunk": i + 1, "seed": seed}) + "\n")
+    out = tmp_path / "merged"
+    config = merge([str(tmp_path / "s0"), str(pair), "--out", str(out)])
+    assert config["seeds"] == 3 and config["seed_list"] == [0, 1, 2]
+    assert config["merged_from"] == ["../s0", "../s12"]
+    (result,) = compare([str(out), "--out", str(tmp_path / "cmp")])
+    assert result["seeds"] == 3 and result["mean"] == [-3.0, 2.0]
