@@ -61,7 +61,10 @@
 #             schedule (warm-up 2k, temperature over 10k), once per word of NAVS_VARIANTS
 #             (default "lr_encoder=3e-4"; each word FIELD=VALUE[,FIELD=VALUE]) in
 #             ../slate_navs_<word, "=" and "," as "_">, time-limited to what is left (short_slate
-#             below, as OR); params, metrics and attention maps come back
+#             below, as OR); params, metrics and attention maps come back. NAVS_STEPS (default
+#             20000) sets the run's length, e.g. 30000 with the word
+#             "lr_warmup_steps=30000,tau_steps=30000,token_order=columns" for the paper
+#             schedule's first chunk with the token grid transposed
 #   PSLATE=0  issue 5: where a SLATE pre-training step's time goes (experiments.profile_slate:
 #             Navigation5x5, paper sizes, batch 32, piece by piece, PSLATE_SET its options),
 #             deterministic, then --nondeterministic (about 60 s each); JSON and log back
@@ -169,7 +172,7 @@ resume_flag() {
 short_slate() {
   local N=$1 T=$2 R=../$1 TL=$(( $(left) - $3 )) RES=$(resume_flag ../$1); shift 3
   st "$T SLATE $N $* $RES, time-limit $TL"
-  python3 -m roca_jax.pretrain --task $T --preset paper $RES --steps 20000 --set lr_warmup_steps=2000 --set tau_steps=10000 --set eval_every=2500 --set checkpoint_every=2500 --set log_every=500 "$@" --run-dir $R --data-root ../slate_data --time-limit $TL 2>&1 | tee $OUT/$N.txt | grep -v "^\s*$" | tail -25
+  python3 -m roca_jax.pretrain --task $T --preset paper $RES --steps ${SHORT_STEPS:-20000} --set lr_warmup_steps=2000 --set tau_steps=10000 --set eval_every=2500 --set checkpoint_every=2500 --set log_every=500 "$@" --run-dir $R --data-root ../slate_data --time-limit $TL 2>&1 | tee $OUT/$N.txt | grep -v "^\s*$" | tail -25
   timeout 50 python3 -m experiments.slate_attention_maps --task $T --run-dir $R --data-root ../slate_data --frames 4 --out $R/attention.png 2>&1 | tail -3
   mkdir -p $OUT/$N; cp -r $R/params $R/*.json* $R/*.png $R/*.txt $OUT/$N/ 2>/dev/null; du -sh $OUT/$N
 }
@@ -200,7 +203,7 @@ if [ "${NAVS:-0}" = 1 ]; then
   for v in ${NAVS_VARIANTS:-lr_encoder=3e-4}; do
     [ $(left) -gt 150 ] || { st "no time for SLATE $v"; break; }
     SETS=""; for fv in ${v//,/ }; do SETS="$SETS --set $fv"; done
-    short_slate slate_navs_${v//[=,]/_} navigation5x5 75 $SETS
+    SHORT_STEPS=${NAVS_STEPS:-20000} short_slate slate_navs_${v//[=,]/_} navigation5x5 75 $SETS
   done
 fi
 # bring_back RUN_DIR NAME: a training run's metrics, config and curve into $OUT/NAME

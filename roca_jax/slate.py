@@ -147,6 +147,13 @@ class SlateConfig:
     #: convolutions stay float32).
     conv_dtype: Literal["float32", "bfloat16"] = static("float32")
     target_tokens: Literal["sample", "argmax"] = static("sample")
+    #: The order in which the autoregressive decoder reads and predicts the G x G token grid:
+    #: ``"rows"`` (raster order, the paper's; every committed encoder) or ``"columns"`` (the
+    #: grid transposed, column by column). The paper schedule's slots settle on horizontal
+    #: bands (NOTES, session 52): trained with ``"columns"``, bands that follow the decoder's
+    #: order would turn vertical. Same parameter tree; ``tokens`` and ``logits`` of
+    #: :meth:`Slate.__call__` are in this order.
+    token_order: Literal["rows", "columns"] = static("rows")
     #: Gradient clipping norm: "inf" (the largest absolute gradient over all parameters, the
     #: authors' ``clip_grad_norm_(..., 'inf')`` default) or "l2" (global L2 norm).
     clip_norm_type: Literal["inf", "l2"] = static("inf")
@@ -793,8 +800,9 @@ class Slate(nn.Module):
 
     def __call__(self, images, tau, train: bool = True, init_slots=None):
         """``images [B, R, R, 3]`` in [0, 1] -> dict of ``log_probs [B, G, G, V]``,
-        ``recon [B, R, R, 3]``, ``tokens [B, G * G]`` (hard, detached), ``logits
-        [B, G * G, V]``, ``slots [B, K, D]``, ``attention [B, K, R * R]`` (G = R / 4)."""
+        ``recon [B, R, R, 3]``, ``tokens [B, G * G]`` (hard, detached; in
+        ``config.token_order``), ``logits [B, G * G, V]``, ``slots [B, K, D]``,
+        ``attention [B, K, R * R]`` (G = R / 4)."""
         c = self.config
         b = images.shape[0]
         log_probs = self.dvae.encode(images)
@@ -805,6 +813,8 @@ class Slate(nn.Module):
             tokens = jnp.argmax(log_probs + g, axis=-1)
         else:
             tokens = jnp.argmax(log_probs, axis=-1)
+        if c.token_order == "columns":
+            tokens = jnp.swapaxes(tokens, 1, 2)
         tokens = jax.lax.stop_gradient(tokens.reshape(b, -1))
         slots, attention = self.encoder(images, init_slots)
         logits = self.decoder(tokens, self.slot_proj(slots), deterministic=not train)

@@ -277,6 +277,31 @@ def test_content_keys_see_no_position_and_default_keys_do():
         SlateConfig(slot_keys="where").validate()
 
 
+def test_column_token_order_feeds_the_decoder_the_transposed_grid():
+    # token_order="columns": the decoder reads and predicts the dVAE's token grid column by
+    # column. Same parameters and noise: the tokens are the raster-order ones transposed,
+    # and the decoder, fed another sequence, gives other logits.
+    images = jax.random.uniform(jax.random.key(0), (2, 16, 16, 3))
+    rngs = {"slots": jax.random.key(1), "gumbel": jax.random.key(4)}
+    base = slate_support.config()
+    params = init_params(base, jax.random.key(2))
+    out = {}
+    for order in ("rows", "columns"):
+        config = dataclasses.replace(base, token_order=order)
+        assert (jax.tree_util.tree_structure(init_params(config, jax.random.key(2)))
+                == jax.tree_util.tree_structure(params))
+        out[order] = make_model(config).apply(params, images, 0.5, False, rngs=rngs)
+    g = base.token_grid
+    rows = np.asarray(out["rows"]["tokens"]).reshape(2, g, g)
+    np.testing.assert_array_equal(np.asarray(out["columns"]["tokens"]),
+                                  rows.transpose(0, 2, 1).reshape(2, g * g))
+    assert (rows != rows.transpose(0, 2, 1)).any()  # a symmetric grid would prove nothing
+    np.testing.assert_array_equal(out["rows"]["slots"], out["columns"]["slots"])
+    assert float(jnp.abs(out["rows"]["logits"] - out["columns"]["logits"]).max()) > 1e-4
+    with pytest.raises(ValueError, match="token_order='diagonal' is not one of"):
+        SlateConfig(token_order="diagonal").validate()
+
+
 def test_preprocess_resizes_uint8_to_unit_floats():
     frames = np.full((2, 50, 50, 3), 255, np.uint8)
     frames[:, :, :25] = 0
