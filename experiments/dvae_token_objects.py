@@ -47,7 +47,7 @@ from experiments.common import (
     slate_runs_with_masks,
     write_result,
 )
-from roca_jax.fg_ari import majority_slots, touching_matrix
+from roca_jax.fg_ari import majority_slots, object_pairs, touching_matrix
 from roca_jax.slate import Slate, attention_labels, make_model, preprocess
 
 #: a token's patch is an object's when that object covers at least this share of it
@@ -110,9 +110,7 @@ def pairs_sharing_a_slot(labels: np.ndarray, ids: np.ndarray, object_token: dict
     slot, present = (np.asarray(a) for a in majority_slots(labels, ids, num_slots, num_ids))
     touch = np.asarray(touching_matrix(ids, num_ids))
     token = np.array([object_token.get(k, -1) for k in range(num_ids)])  # -1: no token
-    i, j = np.triu_indices(num_ids, k=1)
-    both = present[:, i] & present[:, j]  # [N, pairs]
-    same_slot = slot[:, i] == slot[:, j]
+    i, j, both, same_slot = object_pairs(slot, present)  # [N, pairs]
     same_token = np.broadcast_to(token[i] == token[j], both.shape)
     counts = {}
     for near, near_name in ((True, "touching"), (False, "apart")):

@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from experiments.common import write_result
-from roca_jax.fg_ari import majority_slots
+from roca_jax.fg_ari import majority_slots, object_pairs
 from roca_jax.pretrain import load_params, load_val_frames
 from roca_jax.slate import attention_labels, encode_jit
 
@@ -48,10 +48,7 @@ def centres(ids: np.ndarray, num_ids: int) -> np.ndarray:
 def pair_layout(slot: np.ndarray, present: np.ndarray, centre: np.ndarray) -> dict:
     """``slot`` int ``[B, n]``, ``present`` bool ``[B, n]``, ``centre`` ``[B, n, 2]`` (row,
     column) -> the pair statistics of the module docstring."""
-    n = slot.shape[1]
-    i, j = np.triu_indices(n, k=1)
-    both = present[:, i] & present[:, j]
-    same = (slot[:, i] == slot[:, j]) & both
+    i, j, both, same = object_pairs(slot, present)
     dy = np.abs(centre[:, i, 0] - centre[:, j, 0])
     dx = np.abs(centre[:, i, 1] - centre[:, j, 1])
 

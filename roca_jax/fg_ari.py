@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 
 def _pairs(x):
@@ -100,6 +101,17 @@ def majority_slots(labels: jax.Array, ids: jax.Array, num_slots: int, num_ids: i
     """
     counts, present = _object_slot_counts(labels, ids, num_slots, num_ids)
     return jnp.argmax(counts, axis=-1).astype(jnp.int32), present
+
+
+def object_pairs(slot, present):
+    """Every pair of object ids ``i < j`` of each image, from :func:`majority_slots`' output
+    (numpy, on the host): ``(i, j, both, same)`` with ``i``, ``j`` int ``[P]`` the ids of
+    each pair, ``both`` bool ``[B, P]`` where both objects are present and ``same`` bool
+    ``[B, P]`` where both are present and on one slot."""
+    slot, present = np.asarray(slot), np.asarray(present)
+    i, j = np.triu_indices(slot.shape[1], k=1)
+    both = present[:, i] & present[:, j]
+    return i, j, both, both & (slot[:, i] == slot[:, j])
 
 
 def _object_slot_counts(labels, ids, num_slots: int, num_ids: int):
